@@ -86,8 +86,9 @@ may trip on rounding (residual ≈ position rounding / distance), so those poses
 path too; away from them the chunked poses reproduce their bearings to ≲ 1e-12 rad."""
 
 _CHUNK = 8192
-"""Poses per chunk of :func:`_resect_many`: its 22 work rows (8 bytes per pose each, ≈ 1.4 MB)
-stay in a typical L2 cache, and numpy's per-call overhead is spread over enough poses."""
+"""Poses per chunk of :func:`_resect_many`: its 16 work rows (8 bytes per pose each, ≈ 1 MB)
+stay in a typical L2 cache, and numpy's per-call overhead (≈ 30 calls a chunk) is spread over
+enough poses (measured here: 16384–32768 no faster, 4096 slower)."""
 
 SIN_BETA_MIN = 1e-9
 """|sin β| below this makes eq. 26 (division by sin β) unusable in :func:`resect_paper`."""
@@ -396,20 +397,23 @@ def _resect_many(alpha: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """:func:`resect` for bearings (N, 3) → (poses (N, 3), quality (N,)).
 
     Chunks of :data:`_CHUNK` poses go through :func:`_resect_chunk`; the poses it does not accept
-    are solved again, all together, by :func:`_resect_careful`.
+    are solved again, all together, by :func:`_resect_careful`. The poses are computed as the
+    rows x, y, ψ of a (3, N) array, so every pass of the chunk writes contiguous memory; the
+    (N, 3) result is its transpose (a Fortran-ordered view, the same values and shape).
     """
     n = alpha.shape[0]
     layout = _ChunkLayout.of(b)
-    poses, q = np.empty((n, 3)), np.empty(n)
+    rows, q = np.empty((3, n)), np.empty(n)
     work = _ChunkWork(max(1, min(_CHUNK, n)))
     careful: list[np.ndarray] = []
     with np.errstate(all="ignore"):  # NaN/inf bearings and the circle: rejected, solved again
         for start in range(0, n, _CHUNK):
             stop = min(start + _CHUNK, n)
             ok = _resect_chunk(alpha[start:stop], layout, work.head(stop - start),
-                               poses[start:stop], q[start:stop])
+                               rows[:, start:stop], q[start:stop])
             if not ok.all():
                 careful.append(start + np.flatnonzero(~ok))
+    poses = rows.T
     if careful:
         idx = np.concatenate(careful)
         poses[idx], q[idx] = _resect_careful(alpha[idx], b)
@@ -432,10 +436,15 @@ class _ChunkLayout:
     cleared. Nothing is infinite, so no pose needs ToTal's cyclic reordering; |w| = 0 exactly
     on the circle through the three beacons (ToTal's D = 0).
 
-    w, g and the other per-pose quantities are linear in eight features — cos δ_a, sin δ_a,
-    cos δ_b, sin δ_b and the four products of one of (cos δ_a, sin δ_a) with one of
-    (cos δ_b, sin δ_b) — so one (6, 8) matrix product gives them all (:attr:`coef`, rows in
-    :data:`_ROWS`).
+    The phasors are used unnormalised: with t = tan(δ/2), e = (1 + i t)² / n, n = 1 + t², and
+    the chunk works with (1 + i t)² = (1 − t²) + 2 i t, which needs no division. w, g and the
+    other per-pose quantities are then N = n_a·n_b times their values above, and linear in
+    eight features — c_a = 1 − t_a², t_a, c_b = 1 − t_b², t_b and the four products of one of
+    (c_a, t_a) with one of (c_b, t_b) (the factors 2 of 2 i t are in the coefficients) — so one
+    (6, 8) matrix product gives them all (:attr:`coef`, rows in :data:`_ROWS`). The common
+    factor N cancels from the position and from Σ (:func:`_resect_chunk`); |w| alone is divided
+    by it. The gate rows f_AB, f_BC, which depend on one phasor only, are multiplied by the other
+    phasor's n = 2 − c written out in the features, so that they too carry the factor N.
     """
 
     __slots__ = ("coef", "sigma0", "limits", "origin")
@@ -456,17 +465,24 @@ class _ChunkLayout:
         kre, kim = x0 * x2 + y0 * y2, y0 * x2 - x0 * y2  # K = P_A conj(P_C)
         d_ab, d_bc, d_ca = pair_d2(b.tolist())  # |AB|², |BC|², |CA|²
         l2 = (d_ab + d_bc + d_ca) / 3.0  # L² (beacon_spacing)
-        # features: cos δa, sin δa, cos δb, sin δb, then u = ca·cb, p = ca·sb, q = sa·cb, r = sa·sb
-        wr = np.array([0, 0, 0, 0, 0, x0, x2, y2 - y0])  # Re w = x0 p + x2 q + (y2 − y0) r
-        wi = np.array([0, 0, 0, 0, 0, -y0, -y2, x2 - x0])  # Im w
-        g = np.array([0, 0, 0, 0, kim, kre, kre, -kim])  # g = kre (p + q) + kim (u − r)
+        # In unit phasors (cos δ, sin δ) and their products u = ca·cb, p = ca·sb, q = sa·cb,
+        # r = sa·sb: Re w = x0 p + x2 q + (y2 − y0) r, Im w likewise, g = kre (p + q) + kim (u − r).
+        # The features hold (1 − t², t) for (cos δ, sin δ)·n / (1, 2): products u, p, q, r are
+        # their products times (1, 2, 2, 4) / N. Columns: c_a, t_a, c_b, t_b, c_a c_b, c_a t_b,
+        # t_a c_b, t_a t_b.
+        wr = np.array([0, 0, 0, 0, 0, 2 * x0, 2 * x2, 4 * (y2 - y0)])
+        wi = np.array([0, 0, 0, 0, 0, -2 * y0, -2 * y2, 4 * (x2 - x0)])
+        g = np.array([0, 0, 0, 0, kim, 2 * kre, 2 * kre, -4 * kim])
         # Σ = |BC|²|PA|² + |CA|²|PB|² + |AB|²|PC|² = c + λ m with λ = g/|w|² (P − B = λ conj w):
         # |P_i − λ conj w|² = |P_i|² − 2λ Re(P_i w) + λ g, so m = (Σ weights) g − 2 Re(Q w)
         qre, qim = d_bc * x0 + d_ab * x2, d_bc * y0 + d_ab * y2  # Q = |BC|² P_A + |AB|² P_C
         m = (d_ab + d_bc + d_ca) * g - 2.0 * (qre * wr - qim * wi)
-        # X_AB = (PA · conj PB) e_a = λ f_ab, X_BC = (PB · conj PC) e_b = λ f_bc (both real)
-        f_ab = np.array([0, 0, kim, kre - d_ab, 0, 0, 0, 0])
-        f_bc = np.array([kim, kre - d_bc, 0, 0, 0, 0, 0, 0])
+        # X_AB = (PA · conj PB) e_a = λ f_ab, X_BC = (PB · conj PC) e_b = λ f_bc (both real), with
+        # f_ab = kim cb + (kre − |AB|²) sb and f_bc = kim ca + (kre − |BC|²) sa; times N:
+        # N f_ab = (2 − c_a)(kim c_b + 2 (kre − |AB|²) t_b), N f_bc likewise with a, b swapped
+        ab, bc = kre - d_ab, kre - d_bc
+        f_ab = np.array([0, 0, 2 * kim, 4 * ab, -kim, -2 * ab, 0, 0])
+        f_bc = np.array([2 * kim, 4 * bc, 0, 0, -kim, 0, -2 * bc, 0])
         # rows with μ = −λ: B − P = μ conj w, Σ/L² = sigma0 + μ·row, X = μ·row
         coef = np.array([wr, -wi, -g, -m / l2, -f_ab, -f_bc], dtype=float)
         sigma0 = (d_bc * d_ab + d_ab * d_bc) / l2  # c/L² = (|BC|²|PA|² + |AB|²|PC|²)/L² at B
@@ -476,27 +492,31 @@ class _ChunkLayout:
 
 
 _ROWS = ("Re w", "−Im w", "−g", "−m/L²", "−f_AB", "−f_BC")
-"""The rows of :attr:`_ChunkLayout.coef` (see :class:`_ChunkLayout`)."""
+"""The rows of :attr:`_ChunkLayout.coef` (see :class:`_ChunkLayout`), each times N."""
 
 _HALF_DIFF = np.array([[-0.5, 0.5, 0.0], [0.0, -0.5, 0.5]])
 """(2, 3): bearings (β_A, β_B, β_C) → half angles (δ_a/2, δ_b/2) of the pairs A–B, B–C."""
 
 
 class _ChunkWork:
-    """Work rows of :func:`_resect_chunk` for up to c poses: one (22, c) block, views by name."""
+    """Work rows of :func:`_resect_chunk` for up to c poses: one (16, c) block, views by name.
 
-    __slots__ = ("block", "half", "tmp", "feat", "lin", "gate", "mu", "ok")
+    Rows are reused once their first content is dead: the features are not needed after the
+    matrix product, so their rows then hold B − P, the gates, μ and the heading's scratch."""
+
+    __slots__ = ("block", "half", "feat", "lin", "tmp", "gate", "mu", "scratch", "ok")
 
     def __init__(
         self, c: int, block: np.ndarray | None = None, ok: np.ndarray | None = None
     ) -> None:
-        self.block = blk = np.empty((22, c)) if block is None else block
-        self.half = blk[0:2]  # tan(δ/2); later the heading's scratch
-        self.tmp = blk[2:4]  # 2/(1 + tan²); later |w| parts, then B − P
-        self.feat = blk[4:12]  # the 8 features
-        self.lin = blk[12:18]  # coef @ feat, rows of _ROWS
-        self.gate = blk[18:21]  # |w|², X_AB, X_BC
-        self.mu = blk[21]  # μ = −g/|w|²
+        self.block = blk = np.empty((16, c)) if block is None else block
+        self.half = blk[0:2]  # δ/2, then t², then n = 1 + t²
+        self.feat = blk[2:10]  # the 8 features
+        self.lin = blk[10:16]  # coef @ feat, rows of _ROWS
+        self.tmp = blk[2:4]  # (after the product) |w| parts, then B − P
+        self.gate = blk[4:7]  # |w|², X_AB, X_BC
+        self.mu = blk[7]  # μ = −g/|w|² (of the scaled rows: μ/N)
+        self.scratch = blk[8:10]  # N², then the heading's ψ and k, then Σ/L²
         self.ok = np.empty((3, c), dtype=bool) if ok is None else ok
 
     def head(self, m: int) -> _ChunkWork:
@@ -506,9 +526,10 @@ class _ChunkWork:
         return _ChunkWork(m, self.block[:, :m], self.ok[:, :m])
 
 
-def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, poses: np.ndarray,
+def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: np.ndarray,
                   q: np.ndarray) -> np.ndarray:
-    """Solve bearings alpha (m, 3) into poses (m, 3) and q (m,) in place; → accepted (m,) bool.
+    """Solve bearings alpha (m, 3) into pose rows (3, m) (x, y, ψ) and q (m,) in place;
+    → accepted (m,) bool.
 
     Position: :class:`_ChunkLayout`'s homogeneous ToTal from the half-angle tangents (two tan
     per pose). Heading: ψ = direction of B − P minus β_B, wrapped to (−π, π]; B − P = μ conj(w)
@@ -530,36 +551,39 @@ def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, poses:
     these gates accept only poses the explicit gates of :func:`_finish` pass: residual ≲ 1e-12
     rad ≪ :data:`RESIDUAL_MAX`, quality ≳ 1e-4 ≫ :data:`QUALITY_MIN`. NaN bearings fail them.
     """
-    half, tmp, feat, lin, gate, mu = work.half, work.tmp, work.feat, work.lin, work.gate, work.mu
+    half, feat, lin, tmp, gate, mu = work.half, work.feat, work.lin, work.tmp, work.gate, work.mu
     np.matmul(_HALF_DIFF, alpha.T, out=half)
-    np.tan(half, out=half)  # t = tan(δ/2)
-    # unit phasors: cos δ = 2/(1 + t²) − 1, sin δ = t·2/(1 + t²); rows a, b interleaved
-    np.multiply(half, half, out=tmp)
-    tmp += 1.0
-    np.divide(2.0, tmp, out=tmp)
-    np.subtract(tmp, 1.0, out=feat[0:4:2])
-    np.multiply(half, tmp, out=feat[1:4:2])
-    # products: (cos δa, sin δa) × (cos δb, sin δb) → u, p, q, r
-    np.multiply(feat[0:2, None, :], feat[None, 2:4, :], out=feat[4:8].reshape(2, 2, -1))
+    # features: t = tan(δ/2) (rows a, b), c = 1 − t², then the products of (c_a, t_a), (c_b, t_b)
+    t = feat[1:4:2]
+    np.tan(half, out=t)
+    np.multiply(t, t, out=half)
+    np.subtract(1.0, half, out=feat[0:4:2])
+    np.multiply(feat[0], feat[2:4], out=feat[4:6])
+    np.multiply(feat[1], feat[2:4], out=feat[6:8])
     np.matmul(lay.coef, feat, out=lin)
-    # position: B − P = μ conj(w), μ = −g/|w|²
-    w2 = gate[0]
+    # N² = (n_a n_b)², n = 1 + t²: the scale of |w|² in the rows
+    half += 1.0
+    n2, w2 = work.scratch[0], gate[0]
+    np.multiply(half[0], half[1], out=n2)
+    n2 *= n2
+    # position: B − P = μ conj(w), μ = −g/|w|² (the factor N cancels)
     np.square(lin[0:2], out=tmp)
     np.add(tmp[0], tmp[1], out=w2)
     np.divide(lin[2], w2, out=mu)
+    w2 /= n2  # |w|² of the unit phasors
     np.multiply(lin[0:2], mu, out=tmp)
-    np.subtract(lay.origin, tmp, out=poses[:, :2].T)
+    np.subtract(lay.origin, tmp, out=rows[0:2])
     # heading: atan2(B − P) − β_B, wrapped by ψ − 2π·ceil(ψ/2π − 1/2) into (−π, π]
-    psi, k = half[0], half[1]
+    psi, k = work.scratch
     np.arctan2(tmp[1], tmp[0], out=psi)
     psi -= alpha[:, 1]
     np.multiply(psi, 1.0 / TAU, out=k)
     k -= 0.5
     np.ceil(k, out=k)
     k *= TAU
-    np.subtract(psi, k, out=poses[:, 2])
-    # quality: √(|w|² / (Σ/L²)), Σ/L² = sigma0 + μ·row
-    sig = half[0]
+    np.subtract(psi, k, out=rows[2])
+    # quality: √(|w|² / (Σ/L²)), Σ/L² = sigma0 + μ·row (the factor N cancels)
+    sig = work.scratch[0]
     np.multiply(mu, lin[3], out=sig)
     sig += lay.sigma0
     np.divide(w2, sig, out=sig)

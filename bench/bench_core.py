@@ -4,7 +4,8 @@ Run: ``python bench/bench_core.py [--n N] [--seed S]``. Prints one table from on
 
 * ``resect`` vectorised over N poses (the baseline) and, on the same bearings, a plain numpy
   transcription of ToTal's published steps (position only: no reordering, no gating, no
-  heading, no quality) — timed in alternation, best of 7 each, so machine load hits both alike;
+  heading, no quality) — timed in alternation, best of 7 each (each after an untimed call of
+  its own), so machine load and allocator state hit both alike;
   the note of the ToTal row gives the rate of the full vectorised ``resect`` over it. Then the
   vector path called once per pose with
   (1, 3) rows in a Python loop; the single-pose fast path (plain floats, what a closed loop or a
@@ -66,10 +67,14 @@ def plain_total(br: np.ndarray, beacons: np.ndarray) -> np.ndarray:
 
 def best_times(fns: dict[str, Callable[[], object]], repeat: int) -> dict[str, float]:
     """Best wall time of each function [s] over ``repeat`` rounds; each round calls every
-    function once, in turn, so a change in machine load hits them alike."""
+    function in turn, so a change in machine load hits them alike. Each timed call follows an
+    untimed call of the same function: the allocator's state (which large temporaries come back
+    from the heap and which as fresh, page-faulting memory) is then that function's own, not
+    what the other left behind — measured here, without it whichever ran second lost 10–40 %."""
     best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeat):
         for name, fn in fns.items():
+            fn()
             t0 = time.perf_counter()
             fn()
             best[name] = min(best[name], time.perf_counter() - t0)
@@ -213,7 +218,8 @@ def main() -> int:
                   "feedback (controller 'paper', RobotParams() defaults, start (5, −π/4, π, 0), "
                   "dt 0.01, best of 3). Errors: noise-free bearings unless stated.")
     console.print(f"vectorised resect (pose, heading, quality, gates) ÷ plain numpy ToTal "
-                  f"(position only), same bearings, best of 7 alternating: "
+                  f"(position only), same bearings, best of 7 alternating, each after a "
+                  f"warm-up call: "
                   f"{rate_vec / rate_plain:.2f}")
     return 0
 
