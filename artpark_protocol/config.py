@@ -288,6 +288,10 @@ class AssemblySettings(_Strict):
     order: list[str] | Literal["auto"] = Field(
         "auto", description="every module id once, head first, or auto (least total travel)"
     )
+    strategy: Literal["parallel", "sequential"] = Field(
+        "sequential", description="parallel: every follower assigned at once, staging until "
+                                  "its leader stands; sequential: one follower after another"
+    )
 
 
 class SwarmConfig(_Strict):
