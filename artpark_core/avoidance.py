@@ -1,0 +1,301 @@
+"""Collision avoidance: a control-barrier-function safety filter on a module's command.
+
+Every moving module passes its controller's nominal command u = (v, ω) through
+:class:`Avoider` before the plant. The filter changes u as little as possible (least squares in
+units of the limits) subject to one linear constraint per pair of covering circles, and never
+leaves the limits.
+
+**Cover.** Each body rectangle (:func:`~artpark_core.kinematics.body_boxes_local`) is covered by
+its circumscribed circle: centre the rectangle's centre, radius half its diagonal
+(:func:`cover`). The front circle's centre sits ``a_f`` ahead of P along ψ, the rear one ``a_r``
+ahead of R along ψr = ψ − φ, so for a module's state q = [x, y, ψ, φ]
+
+    c_f = P + a_f·e(ψ),        c_r = P − l1·e(ψ) − (l2 − a_r)·e(ψr),
+
+and, with ψ̇ from eq. 3 and ψ̇r = ψ̇ − ω, their velocities are linear in u:
+ċ = J(q)·u (:func:`cover_jacobians`, checked against finite differences of eqs 1–4 in the
+tests).
+
+**Barrier.** For one of own circles (centre c, radius r) and one of a neighbour's (c', r'):
+h = |c − c'| − r − r' − margin ≥ 0 means the covers, grown by ``margin``, do not meet. The
+filter asks ḣ ≥ −γ·h of its own motion alone, n·J u ≥ −γ h with n = (c − c')/|c − c'|, as if
+the neighbour stood still. When both modules of a pair filter this way, ḣ ≥ −2γh, so h stays
+positive all the same (it can only decay exponentially); u = 0 always satisfies a constraint
+with h ≥ 0, so the filter is never infeasible while the covers are apart. ``margin`` absorbs
+what the continuous-time argument leaves out: the command is held for a control period, the
+neighbours' poses are a step old and noisy (:data:`DEFAULT_MARGIN`).
+
+**Deadlock.** Two modules facing each other, each pushed forward by its controller, both stop
+at the margin. A module that has been held back (:attr:`Avoider.blocked_for`) for
+``stuck_time`` by a neighbour of higher or equal priority (the coordinator's ranks, lower
+first) — or for twice that by any other, e.g. one standing in its way — backs off: for
+``backoff_time`` its nominal command is straight reverse at half speed, then for as long
+forward at half speed with the body angle steered to 0.8 φ_max away from that neighbour, both
+still filtered; then its controller takes over again from the new pose, beside the line the
+two were on.
+
+Pure numpy, no I/O. Shapes: states (4,) or (K, 4) [x, y, ψ, φ]; u (2,) [v, ω].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from artpark_core.kinematics import body_boxes_local
+from artpark_core.robot import RobotParams
+
+DEFAULT_MARGIN = 0.05
+"""[m] clearance kept between covering circles: with v_max = 0.3 m/s and a 0.05 s period a
+module moves 1.5 cm a step, and a neighbour's pose is a step old and noisy."""
+DEFAULT_GAMMA = 2.0
+"""[1/s] barrier rate γ: the clearance may shrink at most at γ·h (γ·period = 0.1 per step)."""
+ACTIVE_RANGE = 1.0
+"""[m] neighbours' circles farther than this beyond the margin give no constraint (they
+cannot be reached within a few steps at any speed the limits allow)."""
+FEASIBLE_TOL = 1e-9
+"""Slack in the constraint test of a candidate command."""
+
+
+def _unit(angle: np.ndarray | float) -> np.ndarray:
+    return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+
+
+def cover(params: RobotParams) -> tuple[float, float, float]:
+    """(a_f, a_r, radius): the covering circles' offsets along the front heading from P and
+    along the rear heading from R [m], and the larger of their radii [m]."""
+    front, rear = body_boxes_local(params)
+    a_f = float(front[:, 0].mean())
+    a_r = float(rear[:, 0].mean())
+    radius = max(float(np.hypot(*(front.max(0) - front.min(0)))),
+                 float(np.hypot(*(rear.max(0) - rear.min(0))))) / 2
+    return a_f, a_r, radius
+
+
+def cover_centres(q: np.ndarray, params: RobotParams) -> np.ndarray:
+    """Centres of the front and rear covering circles: (…, 2, 2) — body, xy — for q (…, 4)."""
+    q = np.asarray(q, dtype=float)
+    a_f, a_r, _ = cover(params)
+    p, psi, psr = q[..., :2], q[..., 2], q[..., 2] - q[..., 3]
+    c_f = p + a_f * _unit(psi)
+    c_r = p - params.l1 * _unit(psi) - (params.l2 - a_r) * _unit(psr)
+    return np.stack([c_f, c_r], axis=-2)
+
+
+def cover_jacobians(q: np.ndarray, params: RobotParams) -> np.ndarray:
+    """∂ċ/∂u of both circle centres for one state q (4,): (2, 2, 2) — body, xy, (v, ω).
+
+    ψ̇ = (v sin φ + l2 ω)/D (eq. 3, D = l2 + l1 cos φ) and ψ̇r = ψ̇ − ω; ė(θ) = θ̇·e⊥(θ)."""
+    x, y, psi, phi = (float(c) for c in np.asarray(q, dtype=float))
+    a_f, a_r, _ = cover(params)
+    d = params.l2 + params.l1 * np.cos(phi)
+    dpsi = np.array([np.sin(phi) / d, params.l2 / d])  # ψ̇ = dpsi · u
+    dpsr = dpsi - np.array([0.0, 1.0])
+    e, n = _unit(psi), np.array([-np.sin(psi), np.cos(psi)])
+    nr = np.array([-np.sin(psi - phi), np.cos(psi - phi)])
+    v_part = np.outer(e, [1.0, 0.0])
+    j_f = v_part + a_f * np.outer(n, dpsi)
+    j_r = v_part - params.l1 * np.outer(n, dpsi) - (params.l2 - a_r) * np.outer(nr, dpsr)
+    return np.stack([j_f, j_r])
+
+
+def barrier_constraints(q: np.ndarray, params: RobotParams, others: np.ndarray,
+                        others_params: Sequence[RobotParams], margin: float = DEFAULT_MARGIN,
+                        gamma: float = DEFAULT_GAMMA, active_range: float = ACTIVE_RANGE
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The barrier constraints A u ≥ b of own state q (4,) against neighbours (K, 4).
+
+    Returns (A (M, 2), b (M,), h (M,) the clearances, owner (M,) the neighbour index of each
+    row); only circle pairs with h < ``active_range`` give a row."""
+    others = np.asarray(others, dtype=float).reshape(-1, 4)
+    if len(others) == 0:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+    own_c = cover_centres(q, params)  # (2, 2)
+    own_j = cover_jacobians(q, params)  # (2, 2, 2)
+    r_own = cover(params)[2]
+    if all(p == params for p in others_params):
+        their = cover_centres(others, params)  # (K, 2, 2)
+        radii = np.full(len(others), 2 * r_own)
+    else:
+        their = np.array([cover_centres(qk, pk) for qk, pk in
+                          zip(others, others_params, strict=True)])
+        radii = r_own + np.array([cover(pk)[2] for pk in others_params])
+    diff = own_c[None, :, None, :] - their[:, None, :, :]  # (K, own body, their body, xy)
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    h = dist - radii[:, None, None] - margin
+    k, i, _ = np.nonzero(h < active_range)
+    sel = h < active_range
+    d_sel, h_sel = diff[sel], h[sel]
+    nd = dist[sel]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nrm = np.where(nd[:, None] > 0, d_sel / nd[:, None], np.array([1.0, 0.0]))
+    a = np.einsum("mx,mxu->mu", nrm, own_j[i])
+    return a, -gamma * h_sel, h_sel, k
+
+
+def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    """argmin |z − z_nom|² subject to a z ≥ b, for z in the plane: a (M, 2), b (M,).
+
+    Exact: the optimum is z_nom, its projection on one constraint's line, or the crossing of
+    two lines; every candidate is tested and the cheapest feasible one wins. If none is feasible
+    (the constraints contradict each other), the candidate of least worst violation. → (z, worst
+    violation ≥ 0)."""
+    z_nom = np.asarray(z_nom, dtype=float)
+    cands = [z_nom]
+    norms = np.einsum("ij,ij->i", a, a)
+    ok = norms > 1e-18
+    if ok.any():
+        t = (b[ok] - a[ok] @ z_nom) / norms[ok]
+        cands.extend(z_nom + t[:, None] * a[ok])
+    m = len(a)
+    if m >= 2:
+        i, j = np.triu_indices(m, 1)
+        det = a[i, 0] * a[j, 1] - a[i, 1] * a[j, 0]
+        good = np.abs(det) > 1e-12
+        i, j, det = i[good], j[good], det[good]
+        zx = (b[i] * a[j, 1] - a[i, 1] * b[j]) / det
+        zy = (a[i, 0] * b[j] - b[i] * a[j, 0]) / det
+        cands.extend(np.column_stack([zx, zy]))
+    cands.append(np.zeros(2))
+    z = np.array(cands)
+    viol = np.max(np.maximum(b[None, :] - z @ a.T, 0.0), axis=1) if m else np.zeros(len(z))
+    cost = np.sum((z - z_nom) ** 2, axis=1)
+    feasible = viol <= FEASIBLE_TOL
+    if feasible.any():
+        best = int(np.argmin(np.where(feasible, cost, np.inf)))
+    else:
+        best = int(np.lexsort((cost, viol))[0])
+    return z[best], float(viol[best])
+
+
+def box_rows(bounded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The limits |z_i| ≤ 1 of the command in units of the limits (for the bounded axes of
+    ``bounded`` (2,)) as rows a z ≥ b."""
+    rows, rhs = [], []
+    for axis in range(2):
+        if bounded[axis]:
+            e = np.zeros(2)
+            e[axis] = 1.0
+            rows.extend([e, -e])
+            rhs.extend([-1.0, -1.0])
+    return np.array(rows).reshape(-1, 2), np.array(rhs)
+
+
+@dataclass(frozen=True)
+class AvoidanceSettings:
+    """The filter's parameters (``avoidance`` in a swarm config)."""
+
+    margin: float = DEFAULT_MARGIN
+    """[m] clearance kept between covering circles"""
+    gamma: float = DEFAULT_GAMMA
+    """[1/s] barrier rate"""
+    stuck_time: float = 1.5
+    """[s] held back this long by a neighbour of higher priority → back off"""
+    backoff_time: float = 1.0
+    """[s] how long a back-off lasts"""
+
+
+@dataclass
+class Filtered:
+    """One filtered command and why."""
+
+    u: np.ndarray
+    """(2,) the command for the plant"""
+    active: bool
+    """the filter changed the nominal command"""
+    blocker: int | None
+    """index of the neighbour whose constraint binds hardest (None: none binds)"""
+    clearance: float
+    """[m] smallest clearance h over the constraints (inf: no neighbour near)"""
+    backing_off: bool
+
+
+class Avoider:
+    """The safety filter of one module, with its deadlock memory.
+
+    ``command(q, u_nom, others, others_params, others_rank)`` once per control period:
+    own state q (4,) (its own estimate of it), nominal u (2,), neighbours' states (K, 4), their
+    geometry and priority ranks (lower rank = higher priority; own rank ``rank``).
+    """
+
+    def __init__(self, params: RobotParams, period: float,
+                 settings: AvoidanceSettings | None = None, rank: int = 0) -> None:
+        self.params = params
+        self.period = period
+        self.settings = settings or AvoidanceSettings()
+        self.rank = rank
+        lim = params.limits
+        self.scale = np.array([lim.v_max if lim.v_max is not None else 1.0,
+                               lim.omega_max if lim.omega_max is not None else 1.0])
+        self.bounded = np.array([lim.v_max is not None, lim.omega_max is not None])
+        self.blocked_for = 0.0
+        """[s] how long the nominal command has been held back by a higher-priority module"""
+        self.backoff_left = 0.0
+        """[s] of back-off still to drive"""
+        self.backoff_turn = 0.0
+        """sign of ω during the back-off"""
+
+    @staticmethod
+    def _away(q: np.ndarray, other: np.ndarray) -> float:
+        """The sign of φ that, driving forward, turns the front away from ``other``'s P (eq. 3:
+        v > 0 and φ > 0 turn ψ up, to the left); straight ahead: to the left."""
+        psi = float(q[2])
+        dx, dy = float(other[0] - q[0]), float(other[1] - q[1])
+        left = np.cos(psi) * dy - np.sin(psi) * dx > 0
+        return -1.0 if left else 1.0
+
+    def command(self, q: np.ndarray, u_nom: np.ndarray, others: np.ndarray,
+                others_params: Sequence[RobotParams], others_rank: Sequence[int]
+                ) -> Filtered:
+        s = self.settings
+        u_nom = np.asarray(u_nom, dtype=float)
+        backing = self.backoff_left > 0
+        if backing:
+            # first half: straight back; second half: forward, steering away from the blocker
+            reverse = self.backoff_left > s.backoff_time
+            self.backoff_left -= self.period
+            if reverse:
+                u_nom = np.array([-0.5 * self.scale[0], 0.0])
+            else:
+                phi_max = self.params.limits.phi_max or math.pi / 3
+                phi_goal = 0.8 * phi_max * self.backoff_turn
+                u_nom = np.array([0.5 * self.scale[0], 3.0 * (phi_goal - float(q[3]))])
+        a, b, h, owner = barrier_constraints(q, self.params, others, others_params, s.margin,
+                                             s.gamma)
+        box_a, box_b = box_rows(self.bounded)
+        phi_max = self.params.limits.phi_max
+        if phi_max is not None and abs(float(q[3])) >= phi_max - 1e-6:
+            # at the joint stop the plant ignores ω pushing further (eq. 3 then sees ω = 0):
+            # keep the filter's model true by not pushing
+            box_a = np.vstack([box_a, [0.0, -np.sign(float(q[3]))]])
+            box_b = np.append(box_b, 0.0)
+        a_z = np.vstack([a * self.scale[None, :], box_a])
+        b_z = np.concatenate([b, box_b])
+        z_nom = u_nom / self.scale
+        z, _ = solve_qp2(z_nom, a_z, b_z)
+        u = z * self.scale
+        active = bool(np.any(np.abs(u - u_nom) > 1e-9 * (1 + np.abs(u_nom))))
+        blocker = None
+        if len(a):
+            slack = a @ u - b  # 0: binding
+            k = int(np.argmin(slack + h))  # binding and close
+            blocker = int(owner[k])
+        held = (active and not backing and abs(u_nom[0]) > 0.1 * self.scale[0]
+                and abs(u[0]) < 0.2 * abs(u_nom[0]))
+        if held and blocker is not None:
+            # a higher-priority blocker is yielded to at once, a lower-priority one only after
+            # it had its own chance to yield first (twice the wait): a standing module, which
+            # never yields, is driven around all the same
+            self.blocked_for += self.period * (1.0 if others_rank[blocker] <= self.rank else 0.5)
+        else:
+            self.blocked_for = 0.0
+        if self.blocked_for >= s.stuck_time and blocker is not None:
+            self.blocked_for = 0.0
+            self.backoff_left = 2 * s.backoff_time
+            self.backoff_turn = self._away(q, others[blocker])
+        return Filtered(u=u, active=active, blocker=blocker,
+                        clearance=float(h.min()) if len(h) else float("inf"),
+                        backing_off=backing)
