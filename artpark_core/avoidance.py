@@ -42,11 +42,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from artpark_core.kinematics import body_boxes_local
-from artpark_core.robot import RobotParams
+from artpark_core.robot import _SCHEMA, ParamError, RobotParams, _finite
 
 DEFAULT_MARGIN = 0.05
 """[m] clearance kept between covering circles: with v_max = 0.3 m/s and a 0.05 s period a
@@ -186,16 +187,36 @@ def box_rows(bounded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class AvoidanceSettings:
-    """The filter's parameters (``avoidance`` in a swarm config)."""
+    """Collision avoidance in every module (``avoidance`` in a swarm config): the safety
+    filter's parameters and the neighbour sensing it relies on."""
 
+    __pydantic_config__: ClassVar[dict[str, object]] = _SCHEMA
+
+    enabled: bool = True
+    """filter every moving module's command (false: drive blind, as before)"""
+    range: float = 2.0
+    """[m] a module senses the poses of the modules whose P is within this distance of its own
+    (a stand-in for a range sensor or vehicle-to-vehicle messages: in the simulator the poses
+    come from the modules' published states)"""
+    sigma: float = 0.002
+    """[m] std of the noise on every sensed position, own and neighbours' (headings: sigma /
+    0.1 m rad)"""
     margin: float = DEFAULT_MARGIN
     """[m] clearance kept between covering circles"""
     gamma: float = DEFAULT_GAMMA
-    """[1/s] barrier rate"""
+    """[1/s] barrier rate: the clearance may shrink at most at gamma x clearance"""
     stuck_time: float = 1.5
-    """[s] held back this long by a neighbour of higher priority → back off"""
+    """[s] held back this long by a module of higher priority (twice this by any other) -> back
+    off"""
     backoff_time: float = 1.0
-    """[s] how long a back-off lasts"""
+    """[s] each of the back-off's two parts (reverse, then swerve)"""
+
+    def __post_init__(self) -> None:
+        for name in ("range", "margin", "gamma", "stuck_time", "backoff_time"):
+            _finite(name, getattr(self, name))
+        _finite("sigma", self.sigma, positive=False)
+        if self.sigma > 0.1:
+            raise ParamError("sigma", f"must be at most 0.1 m, got {self.sigma}")
 
 
 @dataclass

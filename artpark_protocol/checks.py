@@ -225,8 +225,8 @@ def _state(msg: ModuleState, b: Bounds) -> None:
     if (msg.phase == "docked") != (msg.docked_to is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: phase {msg.phase} with docked_to "
                                      f"{msg.docked_to!r}")
-    if msg.phase == "docking" and msg.leader is None:
-        raise Rejected(INCONSISTENT, f"{_who(msg)}: docking without a leader")
+    if msg.phase in ("docking", "staging", "waiting") and msg.leader is None:
+        raise Rejected(INCONSISTENT, f"{_who(msg)}: {msg.phase} without a leader")
     _pose(msg.q, b, me, msg.sim_time, msg)
 
 
@@ -302,8 +302,16 @@ def _assignment(msg: Assignment, b: Bounds) -> None:
     _known([msg.to, msg.leader], b, "addressee or leader", msg)
     if msg.leader == msg.to:
         raise Rejected(SELF_REFERENCE, f"{_who(msg)}: {msg.to} to dock to itself")
-    if (msg.task == "dock") != (msg.leader is not None):
+    if (msg.task in ("dock", "stage")) != (msg.leader is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with leader {msg.leader!r}")
+    if (msg.task == "stage") != (msg.pose is not None):
+        raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with pose {msg.pose!r}")
+    if msg.pose is not None:
+        f = msg.pose
+        if not all(math.isfinite(c) for c in f):
+            raise Rejected(NON_FINITE, f"{_who(msg)}: staging pose {f} is not finite")
+        if not b.in_world(f[0], f[1]) or abs(f[2]) > ANGLE_BOUND:
+            raise Rejected(OUT_OF_WORLD, f"{_who(msg)}: staging pose {f} outside the world")
 
 
 def _chain(msg: Chain, b: Bounds) -> None:

@@ -36,6 +36,7 @@ from pydantic import (
     model_validator,
 )
 
+from artpark_core.avoidance import AvoidanceSettings
 from artpark_core.controllers import make_controller
 from artpark_core.estimation import DEFAULT_ESTIMATOR, ESTIMATORS
 from artpark_core.robot import ParamError, RobotParams
@@ -281,6 +282,16 @@ class ModuleSpec(_Strict):
         return [self.x, self.y, math.radians(self.psi_deg), math.radians(self.phi_deg)]
 
 
+class StagingSettings(_Strict):
+    """A follower's staging pose (parallel assembly): its slot in the final chain moved
+    ``back`` along the slot's heading and ``side`` to one side, alternating sides along the
+    chain so that neighbours' approach corridors stay clear."""
+
+    back: float = Field(0.5, gt=0, le=5, description="behind the slot [m]")
+    side: float = Field(0.4, ge=0, le=5, description="beside the slot, alternating [m]")
+    reached: float = Field(0.05, gt=0, le=1, description="close enough to the staging pose [m]")
+
+
 class AssemblySettings(_Strict):
     """The chain to build."""
 
@@ -289,9 +300,11 @@ class AssemblySettings(_Strict):
         "auto", description="every module id once, head first, or auto (least total travel)"
     )
     strategy: Literal["parallel", "sequential"] = Field(
-        "sequential", description="parallel: every follower assigned at once, staging until "
-                                  "its leader stands; sequential: one follower after another"
+        "parallel", description="parallel: every follower assigned at once, staging until "
+                                "its leader stands; sequential: one follower after another"
     )
+    staging: StagingSettings = Field(default_factory=StagingSettings,
+                                     description="where a follower waits in parallel assembly")
 
 
 class SwarmConfig(_Strict):
@@ -311,6 +324,8 @@ class SwarmConfig(_Strict):
                                       description="the modules and their starts")
     assembly: AssemblySettings = Field(default_factory=AssemblySettings,
                                        description="the chain to build")
+    avoidance: AvoidanceSettings = Field(default_factory=AvoidanceSettings,
+                                         description="collision avoidance in every module")
 
     _robots: dict[str, RobotParams] = PrivateAttr(default_factory=dict)
 

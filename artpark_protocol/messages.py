@@ -43,10 +43,13 @@ FloatNaN = Annotated[
 ]
 """A float that may be NaN (or ±inf); encoded as JSON null, decoded from null as NaN."""
 
-Task = Literal["idle", "dock", "hold"]
-"""What the coordinator asks of a module: stand still, dock to a leader, hold still (head)."""
-Phase = Literal["idle", "docking", "docked", "holding"]
-"""What a module is doing: nothing, docking, docked (attached), holding (the head)."""
+Task = Literal["idle", "dock", "hold", "stage"]
+"""What the coordinator asks of a module: stand still, dock to a leader, hold still (head),
+drive to a staging pose near its slot and wait there until its leader stands (parallel
+assembly)."""
+Phase = Literal["idle", "docking", "docked", "holding", "staging", "waiting"]
+"""What a module is doing: nothing, docking, docked (attached), holding (the head), driving to
+its staging pose, waiting there."""
 
 Id = Annotated[str, Field(pattern=ID_PATTERN)]
 
@@ -118,6 +121,10 @@ class RobotView(_Strict):
     progress: FloatNaN = math.nan
     resection_quality: FloatNaN = math.nan
     position_std: FloatNaN = math.nan
+    avoiding: bool = False
+    """the safety filter changed the controller's command this step"""
+    clearance: FloatNaN = math.nan
+    """[m] the smallest clearance between its covers and a neighbour's (beyond the margin)"""
 
 
 class Telemetry(Header):
@@ -139,11 +146,16 @@ class Event(Header):
 
 
 class Assignment(Header):
-    """Coordinator → module ``to``: its task, and the leader to dock to (task ``dock``)."""
+    """Coordinator → module ``to``: its task, and the leader to dock to (task ``dock``) or to
+    wait for (task ``stage``, with the staging ``pose`` [x, y, heading] in the world).
+    ``rank``: its priority when two modules block each other (lower goes first;
+    :mod:`artpark_core.avoidance`)."""
 
     to: Id
     task: Task
     leader: Id | None = None
+    pose: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
+    rank: int = Field(0, ge=0, le=1_000_000)
 
 
 class Chain(Header):

@@ -34,6 +34,26 @@ def slot_poses(q_head: np.ndarray, n_slots: int, head: RobotParams, follower: Ro
     return out
 
 
+def staging_poses(slots: np.ndarray, back: float, side: float) -> np.ndarray:
+    """Staging poses [x, y, heading] (n, 3) for slots (n, 3) (:func:`slot_poses`): each slot
+    moved ``back`` against its heading and ``side`` across it, to the left for the first slot,
+    the right for the second, and so on.
+
+    With the default geometry the slots are 0.3 m apart, so a follower waiting at its staging
+    pose stands 0.3 m + back behind its leader's, on the other side of the chain's line, and
+    the path from there into its slot (forward and across) runs through no other follower's
+    staging pose: the next one waits behind it on the far side, the one after that 0.6 m
+    farther back on its own side.
+    """
+    slots = np.asarray(slots, dtype=float).reshape(-1, 3)
+    c, s = np.cos(slots[:, 2]), np.sin(slots[:, 2])
+    sign = np.where(np.arange(len(slots)) % 2 == 0, 1.0, -1.0)
+    out = slots.copy()
+    out[:, 0] += -back * c - sign * side * s
+    out[:, 1] += -back * s + sign * side * c
+    return out
+
+
 def travel_cost(positions: np.ndarray, slots: np.ndarray) -> np.ndarray:
     """Distance matrix (N, M) from module positions (N, 2) to slot positions (M, ≥2)."""
     d = positions[:, None, :2] - slots[None, :, :2]

@@ -37,6 +37,7 @@ from artpark_protocol.messages import (
     RunResult,
     Task,
 )
+from coordinator.assembly import slot_poses, staging_poses
 
 
 @dataclass
@@ -47,6 +48,8 @@ class Action:
     module: str | None = None
     task: Task | None = None
     leader: str | None = None
+    pose: list[float] | None = None
+    rank: int = 0
     event: str = ""
     text: str = ""
     data: dict[str, Any] = field(default_factory=dict)
@@ -72,6 +75,12 @@ class ChainBuilder:
         """Module pairs (config order) in contact at the last step."""
         self._ids = list(config.module_ids)
         self._robots = [config.robot_for(m) for m in self._ids]
+        self.rank = {m: j for j, m in enumerate(self.order)}
+        """priority of each module when two block each other: its slot (the head first)"""
+        self.parallel = config.assembly.strategy == "parallel"
+        self.staged: set[str] = set()
+        """followers sent to their staging pose (parallel assembly)"""
+        self.staging = self._staging_poses() if self.parallel else {}
 
     # -------------------------------------------------------------------------------------
 
@@ -101,6 +110,18 @@ class ChainBuilder:
     def stationary(self, module: str) -> bool:
         return module == self.head or module in self.confirmed
 
+    def _staging_poses(self) -> dict[str, list[float]]:
+        """Each follower's staging pose (world [x, y, heading]) near its slot in the final
+        chain, which the head's start fixes (it stays put, each link adds a known offset)."""
+        if len(self.order) < 2:
+            return {}
+        st = self.config.assembly.staging
+        head = self.order[0]
+        slots = slot_poses(np.asarray(self.config.module(head).q0()), len(self.order) - 1,
+                           self.config.robot_for(head), self.config.robot)
+        poses = staging_poses(slots, st.back, st.side)
+        return {f: [float(c) for c in p] for f, p in zip(self.order[1:], poses, strict=True)}
+
     # -------------------------------------------------------------------------------------
 
     def fault(self, module: str, sim_time: float, kind: str, text: str) -> list[Action]:
@@ -125,7 +146,7 @@ class ChainBuilder:
         actions: list[Action] = []
         if not self.started:
             self.started = True
-            actions.append(Action("assign", module=self.head, task="hold"))
+            actions.append(Action("assign", module=self.head, task="hold", rank=0))
             actions.append(Action("event", event="assigned", text=f"{self.head} heads the chain",
                                   data={"module": self.head, "task": "hold"}))
         for f, lead in self.leader_of.items():
@@ -134,12 +155,24 @@ class ChainBuilder:
                 actions.extend(self._check_dock(f, lead, t, states))
         for f in self.order[1:]:
             lead = self.leader_of[f]
-            if (f not in self.assigned and f not in self.gone and self.stationary(lead)
-                    and lead not in self.gone):
+            if f in self.assigned or f in self.gone or lead in self.gone:
+                continue
+            if self.stationary(lead):
                 self.assigned.add(f)
-                actions.append(Action("assign", module=f, task="dock", leader=lead))
+                actions.append(Action("assign", module=f, task="dock", leader=lead,
+                                      rank=self.rank[f]))
                 actions.append(Action("event", event="assigned", text=f"{f} docks to {lead}",
                                       data={"follower": f, "leader": lead}))
+            elif self.parallel and f not in self.staged:
+                self.staged.add(f)
+                pose = self.staging[f]
+                actions.append(Action("assign", module=f, task="stage", leader=lead,
+                                      pose=pose, rank=self.rank[f]))
+                actions.append(Action("event", event="assigned",
+                                      text=f"{f} stages at ({pose[0]:.2f}, {pose[1]:.2f}) "
+                                           f"for {lead}",
+                                      data={"follower": f, "leader": lead, "task": "stage",
+                                            "pose": pose}))
         actions.extend(self._check_contacts(t))
         return actions
 

@@ -73,9 +73,10 @@ class Hub:
     def tick(self, k: int) -> None:
         self.pub_clock.put(encode(Tick(**self.header(k))))
 
-    def assign(self, k: int, module: str, task: Task, leader: str | None) -> None:
+    def assign(self, k: int, module: str, task: Task, leader: str | None,
+               pose: list[float] | None = None, rank: int = 0) -> None:
         self.pub_assign[module].put(encode(Assignment(**self.header(k), to=module, task=task,
-                                                      leader=leader)))
+                                                      leader=leader, pose=pose, rank=rank)))
 
     def chain(self, k: int, head: str, links: list[tuple[str, str]], order: list[str]) -> None:
         self.pub_chain.put(encode(Chain(**self.header(k), head=head, links=links, order=order)))

@@ -12,7 +12,9 @@ its leader's state of step k − 1 (lockstep: the coordinator sent Tick k only a
 of step k − 1, and the hub forwards in order):
 
 1. the world side senses (:meth:`~modules.world.WorldSide.sense`),
-2. the robot side decides on those readings alone (:meth:`~modules.robot.RobotSide.step`),
+2. with ``avoidance.enabled``, localisation and neighbour sensing join the readings
+   (:meth:`~modules.world.WorldSide.surroundings`, from the others' states of step k − 1);
+   the robot side decides on those readings alone (:meth:`~modules.robot.RobotSide.step`),
 3. the process publishes its state, telemetry and events,
 4. the world side integrates the command.
 
@@ -23,6 +25,7 @@ always closing its zenoh session.
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 from artpark_protocol import keys as keyspace
 from artpark_protocol.checks import Bounds, check_not_ahead, check_tick, checked
@@ -32,6 +35,7 @@ from artpark_protocol.ids import COORDINATOR
 from artpark_protocol.messages import (
     FOREIGN,
     Assignment,
+    Chain,
     Event,
     ModuleState,
     Rejected,
@@ -104,8 +108,8 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
             done = False
             while (sample := coord.try_recv()) is not None:
                 key = str(sample.key_expr)
-                if key != my_assign and key != keys.coordinator_event:
-                    continue  # chain, other modules' assignments
+                if key not in (my_assign, keys.coordinator_event, keys.chain):
+                    continue  # other modules' assignments
                 try:
                     msg = checked(key, sample.payload.to_bytes(), bounds)
                     check_not_ahead(msg, last_step)
@@ -117,6 +121,8 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                     for ev in events:
                         pub_event.put(encode(ev))
                     cache.follow(robot.leader)
+                elif isinstance(msg, Chain):
+                    robot.set_order(msg.order)
                 elif isinstance(msg, Event) and msg.kind == "done":
                     done = True
             return done
@@ -171,6 +177,9 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
             q = world.q.copy()
             readings, truth, world_events = world.sense(k, t, robot.tracking,
                                                         cache.at_or_before(k - 1))
+            if config.avoidance.enabled:
+                position, near = world.surroundings(cache.others_at_or_before(k - 1))
+                readings = replace(readings, position=position, neighbours=near)
             u, view = robot.step(readings)
             for ev in world_events:
                 pub_event.put(encode(ev))

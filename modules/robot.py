@@ -9,7 +9,14 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    (:mod:`artpark_core.controllers`) turns that into (v, ω); no usable estimate yet → stand
    still rather than guess.
 
-Idle, holding and docked modules command v = ω = 0. A new ``dock`` task builds a fresh
+3. while staging (parallel assembly): the controller drives to the staging pose, fed with
+   its own localisation in the staging pose's frame; close enough (``assembly.staging.reached``)
+   → phase ``waiting``, v = ω = 0, until the coordinator sends it to dock;
+4. a moving module's command then passes the safety filter
+   (:class:`artpark_core.avoidance.Avoider`) against the neighbours it senses — all but its
+   leader while docking to it — with the priorities of the chain plan (lower slot first).
+
+Idle, holding, waiting and docked modules command v = ω = 0. A new ``dock`` task builds a fresh
 controller and estimator for the new leader's beacons. An assignment the module cannot follow is
 refused (:class:`~artpark_protocol.messages.Rejected`, nothing changes): a leader that is not a
 module of the run or is the module itself, and any task once docked — the coupler is latched, a
@@ -22,9 +29,10 @@ import math
 
 import numpy as np
 
+from artpark_core.avoidance import Avoider
 from artpark_core.controllers import Controller, make_controller
 from artpark_core.estimation import Estimator, make_estimator
-from artpark_core.kinematics import beacons_in_target
+from artpark_core.kinematics import beacons_in_target, state_in_frame
 from artpark_protocol.checks import CONTRADICTORY, SELF_REFERENCE, UNKNOWN_ID
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import MISADDRESSED, Assignment, Event, Phase, Rejected, RobotView
@@ -47,12 +55,21 @@ class RobotSide:
         self.controller: Controller | None = None
         self.estimator: Estimator | None = None
         self.u = np.zeros(2)
+        self.staging: np.ndarray | None = None
+        """(3,) the staging pose [x, y, heading] (world) while staging or waiting"""
+        self.avoider = Avoider(self.params, self.period, config.avoidance)
+        self.ranks: dict[str, int] = {}
+        """each module's priority (its slot in the chain plan: lower goes first)"""
+
+    def set_order(self, order: list[str]) -> None:
+        """The chain plan (head first), from the coordinator's chain message: the priorities."""
+        self.ranks = {m: j for j, m in enumerate(order)}
 
     @property
     def leader(self) -> str | None:
-        """The leader of the current ``dock`` task (None for any other task)."""
+        """The leader of the current ``dock`` or ``stage`` task (None for any other task)."""
         a = self.assignment
-        return a.leader if a is not None and a.task == "dock" else None
+        return a.leader if a is not None and a.task in ("dock", "stage") else None
 
     @property
     def tracking(self) -> str | None:
@@ -81,6 +98,7 @@ class RobotSide:
             raise why
         old = self.assignment
         self.assignment = a
+        self.avoider.rank = a.rank
         if old is not None and (old.task, old.leader) == (a.task, a.leader):
             return []
         events = [Event(swarm=self.config.swarm, module=self.id, step=a.step,
@@ -98,6 +116,14 @@ class RobotSide:
                                                 self.params, beacons, self.sigma)
                 self.estimator.reset(None)
             self.phase = "docking"
+            self.staging = None
+        elif a.task == "stage" and a.pose is not None:
+            self.controller = make_controller(self.config.controller.name, self.params,
+                                              self.config.controller.gains)
+            self.controller.reset(None)
+            self.estimator = None
+            self.staging = np.asarray(a.pose, dtype=float)
+            self.phase = "staging"
         elif a.task == "hold":
             self.phase = "holding"
         elif a.task == "idle":
@@ -115,9 +141,45 @@ class RobotSide:
         elif self.phase == "docking" and (readings.pose is not None
                                           or readings.bearings is not None):
             u = self._control(readings, view)
+        elif self.phase == "staging" and readings.position is not None:
+            u = self._stage(readings, view)
+        if self.phase in ("docking", "staging") and self.config.avoidance.enabled:
+            u = self._avoid(u, readings, view)
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
         return u, view
+
+    def _stage(self, readings: Readings, view: RobotView) -> np.ndarray:
+        """Drive to the staging pose on localisation; there → ``waiting``."""
+        assert self.controller is not None and self.staging is not None
+        assert readings.position is not None
+        q = np.array([*readings.position, readings.phi])
+        local = state_in_frame(q, self.staging)
+        view.estimate = [float(x) for x in local]
+        if math.hypot(local[0], local[1]) <= self.config.assembly.staging.reached:
+            self.phase = "waiting"
+            return np.zeros(2)
+        v, omega = self.controller.command(local)
+        view.progress = float(self.controller.progress(local))
+        return np.array([float(v), float(omega)])
+
+    def _avoid(self, u: np.ndarray, readings: Readings, view: RobotView) -> np.ndarray:
+        """The safety filter on ``u`` against the sensed neighbours (the leader exempt while
+        docking); without localisation, ``u`` unchanged."""
+        if readings.position is None:
+            return u
+        exempt = self.leader if self.phase == "docking" else None
+        ids = [m for m in readings.neighbours if m != exempt]
+        if not ids:
+            return u
+        others = np.array([readings.neighbours[m] for m in ids])
+        robots = [self.config.robot_for(m) for m in ids]
+        ranks = [self.ranks.get(m, len(self.ranks) + 1) for m in ids]
+        out = self.avoider.command(np.array([*readings.position, readings.phi]), u, others,
+                                   robots, ranks)
+        view.avoiding = out.active
+        view.clearance = out.clearance if math.isfinite(out.clearance) else math.nan
+        return out.u
 
     def _control(self, readings: Readings, view: RobotView) -> np.ndarray:
         """Estimate, then command."""

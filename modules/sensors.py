@@ -6,7 +6,7 @@ the robot side (:mod:`modules.robot`) decides on it alone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,3 +23,8 @@ class Readings:
     """(4,) [x, y, ψ, φ] in the target frame, from a perfect pose sensor (feedback ``truth``)"""
     latched: bool = False
     """the front coupler is latched to the tracked leader's rear coupler"""
+    position: np.ndarray | None = None
+    """(3,) its own [x, y, ψ] in the world, from localisation (noisy; ``avoidance.sigma``)"""
+    neighbours: dict[str, np.ndarray] = field(default_factory=dict)
+    """the modules within ``avoidance.range``: id → [x, y, ψ, φ] in the world (noisy, one step
+    old: a stand-in for a range sensor or vehicle-to-vehicle messages)"""

@@ -21,6 +21,7 @@ Sensors (DESIGN.md §4):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -33,9 +34,16 @@ from artpark_protocol.messages import Event, TruthView
 from modules.sensors import Readings
 
 
-def module_rng(seed: int, index: int) -> np.random.Generator:
-    """The noise generator of module number ``index`` (its position in the config)."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
+def module_rng(seed: int, index: int, stream: int = 0) -> np.random.Generator:
+    """The noise generator of module number ``index`` (its position in the config): stream 0
+    the camera's, stream 1 localisation's (so that one does not shift the other)."""
+    key = [int(seed), int(index)] + ([int(stream)] if stream else [])
+    return np.random.default_rng(np.random.SeedSequence(key))
+
+
+HEADING_NOISE_ARM = 0.1
+"""[m] localisation's heading noise is ``avoidance.sigma`` / this [rad]: as if the heading came
+from two position fixes this far apart on the robot."""
 
 
 class WorldSide:
@@ -52,6 +60,8 @@ class WorldSide:
         self.truth_feedback = config.perception.feedback == "truth"
         self._polar_ref: np.ndarray | None = None
         self._tracked: str | None = None
+        self.avoidance = config.avoidance
+        self.loc_rng = module_rng(config.sim.seed, config.index_of(module_id), 1)
 
     @property
     def q(self) -> np.ndarray:
@@ -87,6 +97,26 @@ class WorldSide:
         b = bearings(local[:3], beacons_in_target(lp, self.params), self.sigma, self.rng,
                      max_range=self.max_range)
         return Readings(phi=float(q[3]), bearings=b), truth, []
+
+    def surroundings(self, others: Mapping[str, np.ndarray]
+                     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Localisation and neighbour sensing: its own [x, y, ψ] and the states [x, y, ψ, φ]
+        of the modules among ``others`` (their latest truths) whose P is within
+        ``avoidance.range`` of its own, each with Gaussian noise of ``avoidance.sigma`` on x, y
+        and sigma / :data:`HEADING_NOISE_ARM` on ψ (φ exact), drawn in config order."""
+        a = self.avoidance
+        sig = np.array([a.sigma, a.sigma, a.sigma / HEADING_NOISE_ARM])
+        q = self.plant.q
+        own = q[:3] + self.loc_rng.normal(0.0, 1.0, 3) * sig
+        near: dict[str, np.ndarray] = {}
+        for m in self.config.module_ids:
+            qm = others.get(m)
+            if m == self.id or qm is None:
+                continue
+            noise = self.loc_rng.normal(0.0, 1.0, 3) * sig  # drawn for all: a stable stream
+            if math.hypot(qm[0] - q[0], qm[1] - q[1]) <= a.range:
+                near[m] = np.array([*(np.asarray(qm[:3], dtype=float) + noise), float(qm[3])])
+        return own, near
 
     def integrate(self, u: np.ndarray) -> None:
         """Advance the plant over one control period (``substeps`` RK4 steps, command held)."""

@@ -87,7 +87,7 @@ def assigns(actions) -> list[tuple[str, str, str | None]]:
 
 def test_followers_are_sent_only_behind_a_stationary_leader():
     c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0},
-                {"id": "m3", "x": -2, "y": 0}])
+                {"id": "m3", "x": -2, "y": 0}], assembly={"strategy": "sequential"})
     b = ChainBuilder(c, ["m1", "m2", "m3"])
     q = q0s(c)
     first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
@@ -102,6 +102,43 @@ def test_followers_are_sent_only_behind_a_stationary_leader():
     assert b.links == [("m2", "m1")] and not b.complete
     ev = [a for a in nxt if a.kind == "event" and a.event == "docked"][0]
     assert ev.data["position_error"] == pytest.approx(0.002)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+def test_parallel_sends_every_follower_at_once_and_docks_each_behind_a_standing_leader():
+    c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 1},
+                {"id": "m3", "x": -2, "y": -1}, {"id": "m4", "x": -3, "y": 0}])
+    b = ChainBuilder(c, ["m1", "m2", "m3", "m4"])
+    q = q0s(c)
+    first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    assert assigns(first) == [("m1", "hold", None), ("m2", "dock", "m1"),
+                              ("m3", "stage", "m2"), ("m4", "stage", "m3")]
+    ranks = {a.module: a.rank for a in first if a.kind == "assign"}
+    assert ranks == {"m1": 0, "m2": 1, "m3": 2, "m4": 3}
+    st = {a.module: np.array(a.pose) for a in first if a.kind == "assign" and a.task == "stage"}
+    slots = slot_poses(q["m1"], 3, c.robot, c.robot)
+    back, side = c.assembly.staging.back, c.assembly.staging.side
+    for j, m in ((1, "m3"), (2, "m4")):
+        d = st[m][:2] - slots[j][:2]
+        heading = np.array([np.cos(slots[j][2]), np.sin(slots[j][2])])
+        assert d @ heading == pytest.approx(-back)  # behind its slot
+        assert abs(cross(heading, d)) == pytest.approx(side)  # beside it
+    # the two wait on opposite sides of the chain's line
+    x_axis = np.array([1.0, 0.0])
+    assert np.sign(cross(x_axis, st["m3"][:2] - slots[1][:2])) != np.sign(
+        cross(x_axis, st["m4"][:2] - slots[2][:2]))
+    # nothing new until m2 is confirmed; then m3 (and only m3) is sent to dock
+    again = b.step(1, 0.05, {m: state(m, q[m], step=1) for m in q})
+    assert assigns(again) == []
+    target = docking_target(q["m1"], c.robot, c.robot)
+    at = np.array([target[0], target[1], target[2], 0.0])
+    nxt = b.step(2, 0.1, {"m1": state("m1", q["m1"], step=2),
+                          "m2": state("m2", at, "docked", "m1", step=2),
+                          "m3": state("m3", q["m3"], step=2), "m4": state("m4", q["m4"], step=2)})
+    assert assigns(nxt) == [("m3", "dock", "m2")]
 
 
 def test_a_false_docking_claim_is_a_fault_not_a_link():
