@@ -96,7 +96,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 event("dropped", f"dropped {drops.count} bad message(s); first {kind}",
                       {"count": drops.count, "key": key, "kind": kind, "reason": str(exc)})
 
-        cache = StateCache(keys, config.module_ids, dropped, bounds)
+        cache = StateCache(keys, config.module_ids, dropped, bounds, me=module_id)
         my_assign = keys.assign(module_id)
 
         def drain_coordinator() -> bool:

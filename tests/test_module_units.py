@@ -1,5 +1,5 @@
 """A module's pure parts: the world side's sensors, the robot side's decisions, the cache of
-leader states (no processes, no network)."""
+leader and other modules' states (no processes, no network)."""
 
 from __future__ import annotations
 
@@ -263,3 +263,71 @@ def test_a_docked_module_stays_docked_whatever_it_is_told():
         assert info.value.kind == checks.CONTRADICTORY
         assert (robot.phase, robot.docked_to, robot.leader) == ("docked", "m1", "m1")
         assert robot.controller is None and robot.tracking is None
+
+
+# ---------------------------------------------------------------------------------------------
+# the other modules' states
+
+
+@pytest.fixture()
+def cache_of_m2():
+    drops: list[tuple[str, ValueError]] = []
+    c = StateCache(KeySpace("s"), ["m1", "m2", "m3"], lambda k, r: drops.append((k, r)),
+                   Bounds.of(config(THREE_FAST, robot={"limits": {"v_max": None}})), me="m2")
+    c.now = 100
+    return c, drops
+
+
+def test_others_are_decoded_only_when_asked_and_the_leader_is_among_them(cache_of_m2):
+    c, drops = cache_of_m2
+    c.follow("m1")
+    c.add("m1", payload("m1", 3, x=1.0))
+    c.add("m3", b"garbage")
+    c.add("m3", payload("m3", 3, x=5.0))
+    c.add("m3", payload("m3", 4, x=6.0))
+    c.add("m2", payload("m2", 4, x=9.0))  # its own state, echoed: not kept
+    assert not drops  # m3's garbage is not judged until someone asks
+    got = c.others_at_or_before(3)
+    assert list(got) == ["m1", "m3"] and got["m1"][0] == 1.0 and got["m3"][0] == 5.0
+    assert got["m3"].shape == (4,)
+    assert [k for k, _ in drops] == [KeySpace("s").state("m3")]
+    assert c.others_at_or_before(4)["m3"][0] == 6.0  # decoded once, kept
+    assert c.others_at_or_before(2) == {}
+    assert c.at_or_before(10)[0] == 1.0  # the leader path as before
+
+
+def test_others_go_through_the_leaders_checks(cache_of_m2):
+    c, drops = cache_of_m2
+    c.now = 5
+    c.add("m3", payload("m3", 4, x=1.0))
+    c.add("m3", payload("m3", 7, x=2.0))  # two steps ahead of the module's clock
+    c.add("m3", payload("m3", 4, x=3.0))  # a second state of step 4: the first stands
+    c.add("m3", payload("m3", 3, x=1e308))  # beyond where m3 can be
+    assert c.others_at_or_before(10)["m3"][0] == 1.0
+    assert [checks_kind(e) for _, e in drops] == [checks.FUTURE, checks.STALE,
+                                                  checks.OUT_OF_WORLD]
+    c.add("m3", payload("m3", 2, x=4.0))  # out of order, asked later
+    c.add("m3", payload("m3", 6, x=5.0))
+    assert c.others_at_or_before(10)["m3"][0] == 5.0
+    assert checks_kind(drops[-1][1]) == checks.STALE
+
+
+def test_others_of_the_step_asked_for_win_over_one_that_came_early(cache_of_m2):
+    # lockstep: at Tick k a fast module's state k may already be here; the step asked is k − 1
+    c, _ = cache_of_m2
+    c.now = 7
+    c.add("m1", payload("m1", 6, x=1.0))
+    c.add("m1", payload("m1", 7, x=2.0))
+    assert c.others_at_or_before(6)["m1"][0] == 1.0
+    assert c.others_at_or_before(7)["m1"][0] == 2.0
+
+
+def test_a_new_leader_brings_what_was_decoded_of_it_as_another_module(cache_of_m2):
+    c, _ = cache_of_m2
+    c.add("m3", payload("m3", 4, x=7.0))
+    assert c.others_at_or_before(4)["m3"][0] == 7.0  # decoded as another module
+    c.follow("m3")
+    assert c.at_or_before(4)[0] == 7.0
+    c.add("m1", payload("m1", 5, x=1.0))
+    c.follow("m1")  # the old leader's states stay known
+    assert c.others_at_or_before(5)["m3"][0] == 7.0 and c.at_or_before(5)[0] == 1.0
