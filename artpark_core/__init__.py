@@ -8,6 +8,7 @@ Modules, each one idea:
 * ``kinematics`` — eqs 1–8, the polar transform, frames, body geometry, the docking target
 * ``plant`` — the RK4 truth with actuator limits and joint stop
 * ``sensing`` — the bearing sensor: measurement model h, its Jacobian, range
+* ``occlusion`` — which beacons another module's body hides from the camera
 * ``positioning`` — three-beacon resection (ToTal) with its quality; the paper's eqs 20–27
 * ``estimation`` — estimators by name: ``resection``, ``ekf``
 * ``planning.dubins`` — shortest forward paths of bounded curvature

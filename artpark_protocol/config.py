@@ -254,6 +254,11 @@ class PerceptionSettings(_Strict):
     max_range: float | None = Field(
         None, gt=0, description="beacons farther than this are not seen (NaN bearing) [m]"
     )
+    occlusion: bool = Field(
+        True, description="a beacon whose line of sight from the camera (P) crosses another "
+                          "module's body is not seen (NaN bearing); the observer's and the "
+                          "leader's own bodies never hide it"
+    )
 
     def estimator_name(self) -> str:
         """The estimator actually used."""

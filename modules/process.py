@@ -1,15 +1,16 @@
 """A module process: its world side and robot side on the swarm bus.
 
 Subscribes (FIFO channels, polled in the main loop, never in a callback): ``clock``,
-``coordinator/**`` (its assignment, coordinator events) and ``module/*/state`` (only its
-leader's is decoded, :class:`~modules.leader_state.StateCache`). Every message is checked for
+``coordinator/**`` (its assignment, coordinator events) and ``module/*/state`` (its leader's
+decoded on arrival, the others' only when the world side needs them — the camera is on and
+occlusion simulated — :class:`~modules.leader_state.StateCache`). Every message is checked for
 sense (:mod:`artpark_protocol.checks`) before it is used: only the next Tick is stepped, nothing
 more than one step ahead of its own clock is taken, an assignment it cannot follow is refused
 (:meth:`~modules.robot.RobotSide.assign`); what fails is counted, logged once per kind and
-dropped. On each Tick k it first drains
-the other channels — whatever arrived before the Tick is already queued there — then steps with
-its leader's state of step k − 1 (lockstep: the coordinator sent Tick k only after every state
-of step k − 1, and the hub forwards in order):
+dropped. On each Tick k it first drains the other channels — whatever arrived before the Tick
+is already queued there — then steps with its leader's and the other modules' states of step
+k − 1 (lockstep: the coordinator sent Tick k only after every state of step k − 1, and the hub
+forwards in order):
 
 1. the world side senses (:meth:`~modules.world.WorldSide.sense`),
 2. the robot side decides on those readings alone (:meth:`~modules.robot.RobotSide.step`),
@@ -169,8 +170,10 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
             last_step = cache.now = tick.step
             k, t = tick.step, tick.sim_time
             q = world.q.copy()
-            readings, truth, world_events = world.sense(k, t, robot.tracking,
-                                                        cache.at_or_before(k - 1))
+            readings, truth, world_events = world.sense(
+                k, t, robot.tracking, cache.at_or_before(k - 1),
+                others=(cache.others_at_or_before(k - 1) if world.sees_others(robot.tracking)
+                        else None))
             u, view = robot.step(readings)
             for ev in world_events:
                 pub_event.put(encode(ev))

@@ -1,9 +1,10 @@
 """A module's world side: its plant (the truth) and the synthetic sensors that observe it.
 
 Everything here may look at the truth; nothing the robot side decides may. Once per swarm step
-:meth:`WorldSide.sense` turns the truth of this module and of the leader it tracks (from the
-leader's published state) into the step's :class:`Readings` — the only input of the robot side —
-and a :class:`~artpark_protocol.messages.TruthView` for analysis; :meth:`WorldSide.integrate`
+:meth:`WorldSide.sense` turns the truth of this module, of the leader it tracks and of the
+modules that may stand in the way (from their published states) into the step's
+:class:`Readings` — the only input of the robot side — and a
+:class:`~artpark_protocol.messages.TruthView` for analysis; :meth:`WorldSide.integrate`
 then advances the plant under the robot side's command.
 
 Sensors (DESIGN.md §4):
@@ -11,8 +12,11 @@ Sensors (DESIGN.md §4):
 * joint encoder — the body angle φ, exact;
 * omnidirectional camera — the bearings of the leader's three rear beacons relative to the
   module's heading, Gaussian noise of ``perception.sigma_deg`` from the module's own seeded
-  Generator, NaN beyond ``perception.max_range``; with ``perception.feedback: truth`` a perfect
-  pose sensor instead (the exact state in the target frame);
+  Generator, NaN beyond ``perception.max_range`` and, with ``perception.occlusion``, NaN where
+  another module's body stands in the line of sight from P (:mod:`artpark_core.occlusion`;
+  every module's latest published truth but this one's and the leader's: the beacons sit on
+  the leader's own rear body); with ``perception.feedback: truth`` a perfect pose sensor
+  instead (the exact state in the target frame, never occluded);
 * coupler latch — closes when the front coupler meets the leader's rear coupler: P at the
   leader's docking target within tolerance (:func:`artpark_core.dock.check_dock`), and stays
   closed. Latching is announced by a ``docked`` event that carries the errors on the truth.
@@ -21,12 +25,22 @@ Sensors (DESIGN.md §4):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
+from artpark_core.contact import boxes
 from artpark_core.dock import check_dock
-from artpark_core.kinematics import beacons_in_target, docking_target, state_in_frame, to_polar
+from artpark_core.kinematics import (
+    beacons_in_target,
+    beacons_world,
+    docking_target,
+    state_in_frame,
+    to_polar,
+)
+from artpark_core.occlusion import hidden_beacons
 from artpark_core.plant import Plant
+from artpark_core.robot import RobotParams
 from artpark_core.sensing import bearings
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import Event, TruthView
@@ -50,6 +64,7 @@ class WorldSide:
         self.sigma = math.radians(config.perception.sigma_deg)
         self.max_range = config.perception.max_range
         self.truth_feedback = config.perception.feedback == "truth"
+        self.occlusion = config.perception.occlusion
         self._polar_ref: np.ndarray | None = None
         self._tracked: str | None = None
 
@@ -58,10 +73,18 @@ class WorldSide:
         """The truth [x, y, ψ, φ] (4,), world frame."""
         return self.plant.q
 
-    def sense(self, step: int, t: float, leader: str | None, leader_q: np.ndarray | None
+    def sees_others(self, leader: str | None) -> bool:
+        """Whether :meth:`sense` would look at the other modules while tracking ``leader``: the
+        camera is on and occlusion is simulated (the caller may skip decoding them otherwise)."""
+        return leader is not None and not self.truth_feedback and self.occlusion
+
+    def sense(self, step: int, t: float, leader: str | None, leader_q: np.ndarray | None, *,
+              others: Mapping[str, np.ndarray] | None = None
               ) -> tuple[Readings, TruthView, list[Event]]:
         """The readings of step ``step`` while tracking ``leader`` (None: no target), whose
-        latest truth is ``leader_q`` (None: not known yet)."""
+        latest truth is ``leader_q`` (4,) (None: not known yet). ``others``: the latest truths
+        q (4,) of the other modules by id (None: unknown, nothing occludes); this module's own
+        entry and the leader's, if there, are ignored."""
         q = self.plant.q
         truth = TruthView(phi=float(q[3]))
         if leader != self._tracked:
@@ -86,7 +109,21 @@ class WorldSide:
             return Readings(phi=float(q[3]), pose=local.copy()), truth, []
         b = bearings(local[:3], beacons_in_target(lp, self.params), self.sigma, self.rng,
                      max_range=self.max_range)
+        if self.occlusion and others:
+            b = self._occlude(b, q, leader, np.asarray(leader_q, dtype=float), lp, others)
         return Readings(phi=float(q[3]), bearings=b), truth, []
+
+    def _occlude(self, b: np.ndarray, q: np.ndarray, leader: str, leader_q: np.ndarray,
+                 lp: RobotParams, others: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Bearings ``b`` (3,) with NaN where another module hides the beacon from P (the noise
+        was drawn already: hiding does not shift the random stream)."""
+        ids = [m for m in others if m != self.id and m != leader]
+        if not ids:
+            return b
+        states = np.array([np.asarray(others[m], dtype=float) for m in ids])  # (K, 4)
+        bodies = boxes(states, [self.config.robot_for(m) for m in ids]).reshape(-1, 4, 2)
+        hidden = hidden_beacons(q[:2], beacons_world(leader_q, lp), bodies)
+        return np.where(hidden, np.nan, b) if hidden.any() else b
 
     def integrate(self, u: np.ndarray) -> None:
         """Advance the plant over one control period (``substeps`` RK4 steps, command held)."""

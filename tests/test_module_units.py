@@ -6,7 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from artpark_core.kinematics import beacons_in_target, docking_target, state_in_frame
+from artpark_core.kinematics import (
+    beacons_in_target,
+    beacons_world,
+    docking_target,
+    state_in_frame,
+)
 from artpark_core.sensing import bearings
 from artpark_protocol import checks
 from artpark_protocol.checks import Bounds
@@ -19,12 +24,17 @@ from modules.sensors import Readings
 from modules.world import WorldSide
 
 
-def config(modules: list[dict], **over: object) -> SwarmConfig:
-    return SwarmConfig.model_validate({"swarm": "s", "modules": modules,
+def config(modules: list[dict], modules_robot: dict[str, dict] | None = None,
+           **over: object) -> SwarmConfig:
+    mods = [{**m, "robot": (modules_robot or {}).get(m["id"], {})} for m in modules]
+    return SwarmConfig.model_validate({"swarm": "s", "modules": mods,
                                        "controller": {"name": "docking"}, **over})
 
 
 TWO = [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -0.8, "y": 0.1}]
+THREE_APART = [*TWO, {"id": "m3", "x": 3.0, "y": 3.0}]
+SMALL = {"l1": 0.02, "l2": 0.02, "width": 0.01, "overhang": 0.0}
+"""A thin module (4 cm × 1 cm): in the way of one beacon's sight line, not its neighbours'."""
 
 
 def dock_m2(robot: RobotSide) -> None:
@@ -90,6 +100,101 @@ def test_truth_feedback_is_a_perfect_pose_sensor():
     r, _, _ = w.sense(0, 0.0, "m1", lead)
     assert r.bearings is None
     assert np.allclose(r.pose, state_in_frame(w.q, docking_target(lead, c.robot, c.robot)))
+
+
+def across(world: WorldSide, leader_q: np.ndarray, beacon: int = 1, at: float = 0.5
+           ) -> np.ndarray:
+    """A module's state (4,) with P ``at`` of the way along the sight line from ``world``'s P
+    to the leader's beacon ``beacon``, lying across it (a body in the way)."""
+    p = world.q[:2]
+    b = beacons_world(leader_q, world.params)[beacon]
+    d = b - p
+    mid = p + at * d
+    return np.array([mid[0], mid[1], float(np.arctan2(d[1], d[0])) + np.pi / 2, 0.0])
+
+
+def test_a_body_between_follower_and_leader_hides_the_beacons():
+    c = config(THREE_APART, perception={"sigma_deg": 0.5})
+    lead = np.asarray(c.module("m1").q0())
+    a, b = WorldSide(c, "m2"), WorldSide(c, "m2")
+    blocker = across(a, lead)
+    ra, _, _ = a.sense(0, 0.0, "m1", lead, others={"m1": lead, "m3": blocker})
+    rb, _, _ = b.sense(0, 0.0, "m1", lead, others={"m1": lead, "m3": blocker + [0, 1.0, 0, 0]})
+    assert ra.bearings is not None and np.all(np.isnan(ra.bearings))
+    assert rb.bearings is not None and np.all(np.isfinite(rb.bearings))  # moved aside: seen
+    # the noise was drawn all the same: the next step's draws agree
+    ra, _, _ = a.sense(1, 0.05, "m1", lead, others={"m1": lead})
+    rb, _, _ = b.sense(1, 0.05, "m1", lead)
+    assert np.array_equal(ra.bearings, rb.bearings)
+
+
+def test_the_leader_itself_and_the_observer_never_occlude_and_occlusion_can_be_off():
+    c = config(THREE_APART)
+    lead = np.asarray(c.module("m1").q0())
+    w = WorldSide(c, "m2")
+    # m1 in its own beacons' way (A and C sit inside its rear outline), m2 at its own P
+    r, _, _ = w.sense(0, 0.0, "m1", lead, others={"m1": lead, "m2": w.q.copy()})
+    assert np.all(np.isfinite(r.bearings))
+    off = config(THREE_APART, perception={"occlusion": False})
+    w = WorldSide(off, "m2")
+    r, _, _ = w.sense(0, 0.0, "m1", lead, others={"m3": across(w, lead)})
+    assert np.all(np.isfinite(r.bearings))
+    assert WorldSide(c, "m2").sees_others("m1") and not w.sees_others("m1")
+    assert not WorldSide(c, "m2").sees_others(None)
+
+
+def test_a_small_body_hides_one_beacon_only():
+    c = config(THREE_APART, modules_robot={"m3": SMALL})
+    lead = np.asarray(c.module("m1").q0())
+    w = WorldSide(c, "m2")
+    blocker = along(w, lead, beacon=0)
+    r, _, _ = w.sense(0, 0.0, "m1", lead, others={"m3": blocker})
+    assert np.isnan(r.bearings).tolist() == [True, False, False]
+
+
+def along(world: WorldSide, leader_q: np.ndarray, beacon: int, at: float = 0.85) -> np.ndarray:
+    """A module's state (4,) with P ``at`` of the way along the sight line to beacon ``beacon``,
+    lying along it (a thin body in the way of that beacon alone)."""
+    p = world.q[:2]
+    d = beacons_world(leader_q, world.params)[beacon] - p
+    mid = p + at * d
+    return np.array([mid[0], mid[1], float(np.arctan2(d[1], d[0])), 0.0])
+
+
+def dock_with_blocker(c: SwarmConfig, place: object, stretch: range, steps: int = 1600
+                      ) -> tuple[int | None, list[int]]:
+    """m2 docks to a still m1 through its beacons while ``place(world, lead)`` puts m3 in the
+    way during ``stretch`` (steps): (the step m2 latched or None, the number of NaN bearings per
+    step)."""
+    lead = np.asarray(c.module("m1").q0())
+    world, robot = WorldSide(c, "m2"), RobotSide(c, "m2")
+    dock_m2(robot)
+    nans = []
+    for k in range(steps):
+        others = {"m1": lead}
+        if k in stretch and robot.phase == "docking":
+            others["m3"] = place(world, lead)  # type: ignore[operator]
+        readings, _, _ = world.sense(k, k * 0.05, robot.tracking, lead, others=others)
+        nans.append(0 if readings.bearings is None else int(np.isnan(readings.bearings).sum()))
+        u, _ = robot.step(readings)
+        world.integrate(u)
+        if robot.phase == "docked":
+            return k, nans
+    return None, nans
+
+
+def test_docking_completes_with_all_beacons_hidden_for_a_stretch():
+    c = config(THREE_APART, perception={"sigma_deg": 0.1})
+    docked, nans = dock_with_blocker(c, across, range(20, 60))
+    assert nans[20:60] == [3] * 40 and not any(nans[:20])  # blind for 2 s: dead reckoning
+    assert docked is not None and docked > 60, "did not dock"
+
+
+def test_docking_completes_with_one_beacon_hidden_for_a_stretch():
+    c = config(THREE_APART, perception={"sigma_deg": 0.1}, modules_robot={"m3": SMALL})
+    docked, nans = dock_with_blocker(c, lambda w, lead: along(w, lead, beacon=2), range(10, 110))
+    assert nans[10:110] == [1] * 100 and not any(nans[:10])
+    assert docked is not None and docked > 110, "did not dock"
 
 
 # ---------------------------------------------------------------------------------------------
