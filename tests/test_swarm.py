@@ -260,6 +260,9 @@ def test_a_follower_driving_through_an_idle_module_is_a_collision(tmp_path, swar
         {"id": "m3", "x": -0.8, "y": 0.1, "psi_deg": 90.0},
     ]
     cfg["assembly"] = {"head": "m1", "order": ["m1", "m2", "m3"]}
+    # m3 stands in m2's line of sight too: with occlusion m2 would see only B (through m3's
+    # joint gap), get no fix and never move; this test is about contact, not the camera
+    cfg["perception"]["occlusion"] = False
     path.write_text(yaml.safe_dump(cfg))
     code, summary, err = finish(swarm_run(path, tmp_path / "run"))
     assert code == 0, err
