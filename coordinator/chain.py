@@ -5,8 +5,12 @@ the assignments and events to publish. A follower is sent to dock only once its 
 stationary (the head, or itself confirmed docked); a docking is confirmed when the follower
 reports ``docked`` and the truth agrees: its P at the leader's docking target frame within the
 follower's tolerance (position and heading, DESIGN §4). The chain is complete when every link
-is confirmed. A module that leaves, stalls or is rejected is a fault; a fault on a module the
-chain still needs ends the assembly (it can no longer complete).
+is confirmed. With ``assembly.strategy: parallel`` every follower is first sent to its staging
+pose near its slot at once (:func:`coordinator.assembly.staging_poses`), and sent to dock when
+it stands there (phase ``waiting``) and its leader stands too: the approach then starts behind
+the slot, heading along it, clear of the others' corridors. A module that leaves, stalls or is
+rejected is a fault; a fault on a module the chain still needs ends the assembly (it can no
+longer complete).
 
 Every step it also checks the bodies of all modules (their latest truth) for contact
 (:mod:`artpark_core.contact`; the allowed pairs are the followers sent to dock, or docked, with
@@ -110,6 +114,11 @@ class ChainBuilder:
     def stationary(self, module: str) -> bool:
         return module == self.head or module in self.confirmed
 
+    def waiting(self, module: str) -> bool:
+        """``module`` reported standing at its staging pose (its last state)."""
+        s = self.last.get(module)
+        return s is not None and s.phase == "waiting"
+
     def _staging_poses(self) -> dict[str, list[float]]:
         """Each follower's staging pose (world [x, y, heading]) near its slot in the final
         chain, which the head's start fixes (it stays put, each link adds a known offset)."""
@@ -157,13 +166,7 @@ class ChainBuilder:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone or lead in self.gone:
                 continue
-            if self.stationary(lead):
-                self.assigned.add(f)
-                actions.append(Action("assign", module=f, task="dock", leader=lead,
-                                      rank=self.rank[f]))
-                actions.append(Action("event", event="assigned", text=f"{f} docks to {lead}",
-                                      data={"follower": f, "leader": lead}))
-            elif self.parallel and f not in self.staged:
+            if self.parallel and f not in self.staged:
                 self.staged.add(f)
                 pose = self.staging[f]
                 actions.append(Action("assign", module=f, task="stage", leader=lead,
@@ -173,6 +176,12 @@ class ChainBuilder:
                                            f"for {lead}",
                                       data={"follower": f, "leader": lead, "task": "stage",
                                             "pose": pose}))
+            elif self.stationary(lead) and (not self.parallel or self.waiting(f)):
+                self.assigned.add(f)
+                actions.append(Action("assign", module=f, task="dock", leader=lead,
+                                      rank=self.rank[f]))
+                actions.append(Action("event", event="assigned", text=f"{f} docks to {lead}",
+                                      data={"follower": f, "leader": lead}))
         actions.extend(self._check_contacts(t))
         return actions
 
