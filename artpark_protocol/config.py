@@ -39,6 +39,7 @@ from pydantic import (
 from artpark_core.controllers import make_controller
 from artpark_core.estimation import DEFAULT_ESTIMATOR, ESTIMATORS
 from artpark_core.robot import ParamError, RobotParams
+from artpark_core.scatter import ScatterError, scatter_poses
 from artpark_protocol.errors import UserError
 from artpark_protocol.ids import ID_PATTERN, RESERVED
 
@@ -281,6 +282,72 @@ class ModuleSpec(_Strict):
         return [self.x, self.y, math.radians(self.psi_deg), math.radians(self.phi_deg)]
 
 
+MAX_SCATTER_AREA = 1000.0
+"""[m] the longest side of a scatter's area (a swarm of at most 64 modules on a floor)."""
+
+
+class ScatterSettings(_Strict):
+    """Random start poses instead of a module list (:mod:`artpark_core.scatter`): ``n`` modules
+    m1..mN with their P points uniform in ``area`` (centred at the origin), headings uniform,
+    φ = 0, every two P points at least ``min_separation`` apart (rejection sampling), drawn from
+    ``seed``. Expanded into the module list when the config loads."""
+
+    n: int = Field(ge=2, le=MAX_MODULES, description=f"number of modules, 2 to {MAX_MODULES}")
+    area: tuple[float, float] = Field(
+        description="[width, height] of the rectangle (centred at the origin) the P points are "
+                    f"drawn in [m], each > 0 and at most {MAX_SCATTER_AREA:g}")
+    min_separation: float = Field(
+        1.0, gt=0, description="least distance between two modules' P points [m]; must exceed "
+                               "twice the farthest point of a module from P (0.5 m with the "
+                               "default robot) so that no two modules touch at the start")
+    seed: int = Field(0, ge=0, description="seed of the scatter's random generator (sim.seed "
+                                           "seeds the noise of the run)")
+
+    @field_validator("area")
+    @classmethod
+    def _area(cls, area: tuple[float, float]) -> tuple[float, float]:
+        for side in area:
+            if not 0 < side <= MAX_SCATTER_AREA:
+                raise ValueError(f"each side must be > 0 and at most {MAX_SCATTER_AREA:g} m, "
+                                 f"got {side:g}")
+        return area
+
+    def module_specs(self, robot: RobotParams) -> list[dict[str, Any]]:
+        """The modules m1..mN as module-list entries; ScatterError when they cannot be placed."""
+        import numpy as np
+
+        w, h = self.area
+        poses = scatter_poses(self.n, w, h, self.min_separation,
+                              np.random.default_rng(self.seed), robot)
+        return [{"id": f"m{i + 1}", "x": round(float(x), 4), "y": round(float(y), 4),
+                 "psi_deg": round(math.degrees(float(psi)), 2), "phi_deg": 0.0}
+                for i, (x, y, psi) in enumerate(poses)]
+
+
+class ModulesScatter(_Strict):
+    """``modules: {scatter: {...}}``: the modules drawn at random."""
+
+    scatter: ScatterSettings = Field(description="random start poses, expanded into m1..mN")
+
+
+def expand_scatter(modules: Any, robot: Any) -> list[dict[str, Any]]:
+    """The module list a ``modules: {scatter: ...}`` section stands for (``robot``: the
+    config's raw robot section); ValueError ``modules.scatter.FIELD: ...`` or ``robot.FIELD:
+    ...`` naming what is wrong."""
+    try:
+        spec = ModulesScatter.model_validate(modules)
+    except ValidationError as exc:
+        raise ValueError(f"modules.{first_error(exc)}") from None
+    try:
+        params = ROBOT_ADAPTER.validate_python(robot if robot is not None else {})
+    except ValidationError as exc:
+        raise ValueError(f"robot.{first_error(exc)}") from None
+    try:
+        return spec.scatter.module_specs(params)
+    except ScatterError as exc:
+        raise ValueError(f"modules.scatter.{exc.field}: {exc.message}") from None
+
+
 class AssemblySettings(_Strict):
     """The chain to build."""
 
@@ -307,12 +374,23 @@ class SwarmConfig(_Strict):
                                            description="the parking controller of every module")
     perception: PerceptionSettings = Field(default_factory=PerceptionSettings,
                                            description="what a module senses of its target")
-    modules: list[ModuleSpec] = Field(min_length=1, max_length=MAX_MODULES,
-                                      description="the modules and their starts")
+    modules: list[ModuleSpec] = Field(
+        min_length=1, max_length=MAX_MODULES,
+        description="the modules and their starts: a list, or {scatter: {n, area, "
+                    "min_separation, seed}} expanded into m1..mN when the config loads",
+        json_schema_extra=lambda schema: _scatter_schema(schema))
     assembly: AssemblySettings = Field(default_factory=AssemblySettings,
                                        description="the chain to build")
 
     _robots: dict[str, RobotParams] = PrivateAttr(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _expand_scatter(cls, data: Any) -> Any:
+        """``modules: {scatter: ...}`` becomes the module list it stands for."""
+        if isinstance(data, dict) and isinstance(data.get("modules"), dict):
+            data = {**data, "modules": expand_scatter(data["modules"], data.get("robot"))}
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> SwarmConfig:
@@ -411,6 +489,15 @@ class SwarmConfig(_Strict):
 
 ROBOT_ADAPTER = TypeAdapter(RobotParams)
 """Validates a robot section (a mapping) into :class:`RobotParams`."""
+
+
+def _scatter_schema(schema: dict[str, Any]) -> None:
+    """The ``modules`` field's schema: the list, or a scatter (inlined: no definitions)."""
+    listed = {k: schema.pop(k) for k in list(schema) if k not in ("description", "title")}
+    scatter = ModulesScatter.model_json_schema(ref_template="#/$defs/{model}")
+    defs = scatter.pop("$defs", {})
+    scatter["properties"]["scatter"] = defs["ScatterSettings"]
+    schema["anyOf"] = [listed, scatter]
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
