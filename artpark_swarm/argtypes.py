@@ -165,3 +165,13 @@ def estimator_name(text: str) -> str:
     from artpark_core.estimation import ESTIMATORS
 
     return _registered(ESTIMATORS, text)
+
+
+def area_wxh(text: str) -> tuple[float, float]:
+    """argparse type: ``WxH`` (or ``W,H``), two finite numbers [m]; their range is checked where
+    they are used (as a config's ``modules.scatter.area``)."""
+    parts = text.lower().replace(",", "x").split("x")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 9x8, got {text!r}")
+    w, h = (parse_number(p) for p in parts)
+    return w, h

@@ -55,6 +55,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "module": ("artpark_swarm.swarm_cli", "run one module process that joins a running swarm"),
     "validate": ("artpark_swarm.swarm_cli", "check a swarm config file"),
     "schema": ("artpark_swarm.swarm_cli", "print the JSON Schema of swarm config files"),
+    "scatter": ("artpark_swarm.scatter_cli",
+                "write a config of modules scattered at random (the list written out)"),
     "park": ("artpark_swarm.park", "simulate one module parking at a fixed target"),
     "paper": ("artpark_swarm.park", "reproduce the paper's section 6 (Figs 3-6)"),
     "bench-docking": (
