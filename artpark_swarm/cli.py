@@ -63,6 +63,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "artpark_swarm.bench_docking",
         "Monte Carlo comparison of docking controllers",
     ),
+    "bench-assembly": (
+        "artpark_swarm.bench_assembly",
+        "assemble real swarms on random scatters, per size and strategy",
+    ),
 }
 
 
