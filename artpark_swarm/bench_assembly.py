@@ -267,7 +267,7 @@ def summarize(trials: list[Trial], sizes: list[int], strategies: list[str]
             }
         out["sizes"][str(n)] = per
         ratios = []
-        by = {(t.strategy, t.k): t for t in trials if t.n == n}
+        by = {(t.strategy, t.k): t for t in trials if t.n == n and t.strategy in strategies}
         for (st, k), t in by.items():
             if st != "parallel":
                 continue
@@ -287,13 +287,14 @@ def _rate(x: float | None) -> str:
 
 
 def table(result: dict[str, Any], title: str) -> Any:
+    from rich.markup import escape
     from rich.table import Table
 
     t = Table(title=title)
     for col in ("modules", "strategy", "trials", "assembled", "clean", "collisions",
                 "sim time median [s]", "sim time p95 [s]", "wall median [s]", "RTF median",
                 "speed-up"):
-        t.add_column(col, justify="left" if col == "strategy" else "right")
+        t.add_column(escape(col), justify="left" if col == "strategy" else "right")
     for n, per in result["sizes"].items():
         for i, (st, r) in enumerate(per.items()):
             t.add_row(n if i == 0 else "", st, str(r["trials"]), _rate(r["assembled_rate"]),
@@ -341,6 +342,7 @@ def plot(result: dict[str, Any], trials: list[Trial], path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     sizes, strategies = validate(args)
     from rich.console import Console
+    from rich.markup import escape
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     err = Console(stderr=True)
@@ -360,7 +362,7 @@ def run(args: argparse.Namespace) -> int:
                 bar.update(task, description=f"N={n} {st} trial {k + 1}/{args.trials}",
                            last="starting")
                 trial = run_trial(n, k, seed, st, Path(tmp), on_line=lambda line: bar.update(
-                    task, last=line[:70]))
+                    task, last=escape(line[:70])))
                 trials.append(trial)
                 if args.out is not None:
                     (args.out / "runs").mkdir(exist_ok=True)
