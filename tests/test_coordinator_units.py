@@ -21,6 +21,8 @@ from coordinator.gate import StateGate
 
 
 def config(modules: list[dict], **over: object) -> SwarmConfig:
+    """A config of ``modules``; the bookkeeping tests assemble sequentially unless told."""
+    over.setdefault("assembly", {"strategy": "sequential"})
     return SwarmConfig.model_validate({"swarm": "s", "modules": modules,
                                        "controller": {"name": "paper"}, **over})
 
@@ -87,7 +89,7 @@ def assigns(actions) -> list[tuple[str, str, str | None]]:
 
 def test_followers_are_sent_only_behind_a_stationary_leader():
     c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0},
-                {"id": "m3", "x": -2, "y": 0}], assembly={"strategy": "sequential"})
+                {"id": "m3", "x": -2, "y": 0}])
     b = ChainBuilder(c, ["m1", "m2", "m3"])
     q = q0s(c)
     first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
@@ -110,7 +112,8 @@ def cross(a: np.ndarray, b: np.ndarray) -> float:
 
 def test_parallel_sends_every_follower_at_once_and_docks_each_behind_a_standing_leader():
     c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 1},
-                {"id": "m3", "x": -2, "y": -1}, {"id": "m4", "x": -3, "y": 0}])
+                {"id": "m3", "x": -2, "y": -1}, {"id": "m4", "x": -3, "y": 0}],
+               assembly={"strategy": "parallel"})
     b = ChainBuilder(c, ["m1", "m2", "m3", "m4"])
     q = q0s(c)
     first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
