@@ -105,12 +105,15 @@ def cover_jacobians(q: np.ndarray, params: RobotParams) -> np.ndarray:
 
 def barrier_constraints(q: np.ndarray, params: RobotParams, others: np.ndarray,
                         others_params: Sequence[RobotParams], margin: float = DEFAULT_MARGIN,
-                        gamma: float = DEFAULT_GAMMA, active_range: float = ACTIVE_RANGE
+                        gamma: float = DEFAULT_GAMMA, active_range: float = ACTIVE_RANGE,
+                        partner: int | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The barrier constraints A u ≥ b of own state q (4,) against neighbours (K, 4).
 
     Returns (A (M, 2), b (M,), h (M,) the clearances, owner (M,) the neighbour index of each
-    row); only circle pairs with h < ``active_range`` give a row."""
+    row); only circle pairs with h < ``active_range`` give a row. ``partner``: the index of the
+    leader being docked to, whose rear circle own front circle may meet (the coupling: the one
+    allowed contact); its other circle pairs still count."""
     others = np.asarray(others, dtype=float).reshape(-1, 4)
     if len(others) == 0:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
@@ -127,8 +130,10 @@ def barrier_constraints(q: np.ndarray, params: RobotParams, others: np.ndarray,
     diff = own_c[None, :, None, :] - their[:, None, :, :]  # (K, own body, their body, xy)
     dist = np.hypot(diff[..., 0], diff[..., 1])
     h = dist - radii[:, None, None] - margin
-    k, i, _ = np.nonzero(h < active_range)
     sel = h < active_range
+    if partner is not None:
+        sel[partner, 0, 1] = False  # own front, the partner's rear
+    k, i, _ = np.nonzero(sel)
     d_sel, h_sel = diff[sel], h[sel]
     nd = dist[sel]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -237,9 +242,10 @@ class Filtered:
 class Avoider:
     """The safety filter of one module, with its deadlock memory.
 
-    ``command(q, u_nom, others, others_params, others_rank)`` once per control period:
+    ``command(q, u_nom, others, others_params, others_rank, partner)`` once per control period:
     own state q (4,) (its own estimate of it), nominal u (2,), neighbours' states (K, 4), their
-    geometry and priority ranks (lower rank = higher priority; own rank ``rank``).
+    geometry and priority ranks (lower rank = higher priority; own rank ``rank``), and the
+    index of the leader it docks to (its coupling is exempt, :func:`barrier_constraints`).
     """
 
     def __init__(self, params: RobotParams, period: float,
@@ -269,8 +275,8 @@ class Avoider:
         return -1.0 if left else 1.0
 
     def command(self, q: np.ndarray, u_nom: np.ndarray, others: np.ndarray,
-                others_params: Sequence[RobotParams], others_rank: Sequence[int]
-                ) -> Filtered:
+                others_params: Sequence[RobotParams], others_rank: Sequence[int],
+                partner: int | None = None) -> Filtered:
         s = self.settings
         u_nom = np.asarray(u_nom, dtype=float)
         backing = self.backoff_left > 0
@@ -285,7 +291,7 @@ class Avoider:
                 phi_goal = 0.8 * phi_max * self.backoff_turn
                 u_nom = np.array([0.5 * self.scale[0], 3.0 * (phi_goal - float(q[3]))])
         a, b, h, owner = barrier_constraints(q, self.params, others, others_params, s.margin,
-                                             s.gamma)
+                                             s.gamma, partner=partner)
         box_a, box_b = box_rows(self.bounded)
         phi_max = self.params.limits.phi_max
         if phi_max is not None and abs(float(q[3])) >= phi_max - 1e-6:
@@ -306,7 +312,7 @@ class Avoider:
             blocker = int(owner[k])
         held = (active and not backing and abs(u_nom[0]) > 0.1 * self.scale[0]
                 and abs(u[0]) < 0.2 * abs(u_nom[0]))
-        if held and blocker is not None:
+        if held and blocker is not None and blocker != partner:
             # a higher-priority blocker is yielded to at once, a lower-priority one only after
             # it had its own chance to yield first (twice the wait): a standing module, which
             # never yields, is driven around all the same

@@ -6,7 +6,7 @@ zenoh:
 sim:
   dt: 0.01
   control_period: 0.05
-  duration: 1500.0                # one follower after another takes a while
+  duration: 1500.0
   seed: 16
   join_timeout: 120.0             # sixteen processes starting on a small machine
   step_timeout: 30.0
@@ -23,4 +23,4 @@ modules:
 assembly:
   head: auto
   order: auto
-  strategy: sequential
+

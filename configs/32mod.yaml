@@ -23,4 +23,4 @@ modules:
 assembly:
   head: auto
   order: auto
-  strategy: sequential
+

@@ -13,8 +13,9 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    its own localisation in the staging pose's frame; close enough (``assembly.staging.reached``)
    → phase ``waiting``, v = ω = 0, until the coordinator sends it to dock;
 4. a moving module's command then passes the safety filter
-   (:class:`artpark_core.avoidance.Avoider`) against the neighbours it senses — all but its
-   leader while docking to it — with the priorities of the chain plan (lower slot first).
+   (:class:`artpark_core.avoidance.Avoider`) against the neighbours it senses — while docking,
+   only its front body's coupling with the leader's rear body is exempt — with the priorities
+   of the chain plan (lower slot first).
 
 Idle, holding, waiting and docked modules command v = ω = 0. A new ``dock`` task builds a fresh
 controller and estimator for the new leader's beacons. An assignment the module cannot follow is
@@ -164,19 +165,21 @@ class RobotSide:
         return np.array([float(v), float(omega)])
 
     def _avoid(self, u: np.ndarray, readings: Readings, view: RobotView) -> np.ndarray:
-        """The safety filter on ``u`` against the sensed neighbours (the leader exempt while
-        docking); without localisation, ``u`` unchanged."""
+        """The safety filter on ``u`` against the sensed neighbours (while docking, the coupling
+        of its front with the leader's rear body exempt); without localisation, ``u``
+        unchanged."""
         if readings.position is None:
             return u
-        exempt = self.leader if self.phase == "docking" else None
-        ids = [m for m in readings.neighbours if m != exempt]
+        ids = list(readings.neighbours)
         if not ids:
             return u
+        partner = ids.index(self.leader) if (self.phase == "docking"
+                                              and self.leader in ids) else None
         others = np.array([readings.neighbours[m] for m in ids])
         robots = [self.config.robot_for(m) for m in ids]
         ranks = [self.ranks.get(m, len(self.ranks) + 1) for m in ids]
         out = self.avoider.command(np.array([*readings.position, readings.phi]), u, others,
-                                   robots, ranks)
+                                   robots, ranks, partner)
         view.avoiding = out.active
         view.clearance = out.clearance if math.isfinite(out.clearance) else math.nan
         return out.u

@@ -183,3 +183,21 @@ def test_filtered_command_stays_within_limits(limits_v: float) -> None:
     near = np.array([[0.25, 0.0, math.pi, 0.0]])  # covers 0.10 m apart beyond the margin
     out = av.command(q, np.array([0.3, 0.0]), near, [P], [0])
     assert out.active and 0 <= out.u[0] < 0.3
+
+
+def test_the_coupling_with_the_leader_is_exempt_but_not_its_front_body() -> None:
+    """A follower 2 cm short of its docking pose may close in on its leader's rear body (the
+    coupling); a module beside the leader's front body may not drive into it."""
+    from artpark_core.kinematics import docking_target
+
+    leader = np.array([0.0, 0.0, 0.0, 0.0])
+    target = docking_target(leader, P, P)
+    follower = np.array([target[0] - 0.02, target[1], target[2], 0.0])
+    av = Avoider(P, PERIOD)
+    blocked = av.command(follower, np.array([0.1, 0.0]), leader[None], [P], [0])
+    assert blocked.u[0] < 0.1
+    free = av.command(follower, np.array([0.1, 0.0]), leader[None], [P], [0], partner=0)
+    assert free.u[0] == pytest.approx(0.1)
+    beside = np.array([-0.03, -0.2, math.pi / 2, 0.0])  # facing the leader's front body
+    hit = av.command(beside, np.array([0.3, 0.0]), leader[None], [P], [0], partner=0)
+    assert hit.u[0] < 0.3

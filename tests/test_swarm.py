@@ -247,11 +247,9 @@ def test_shipped_configs_assemble_their_chains(tmp_path, swarm_run, shipped):
     assert rrd_verify(Path(summary["recording"])).returncode == 0
 
 
-def test_a_follower_driving_through_an_idle_module_is_a_collision(tmp_path, swarm_run):
+def idle_in_the_way(tmp_path: Path, **over: Any) -> Path:
     """m2 drives from (-1.5, 0) to its target behind m1 at (-0.3, 0); m3, last in the chain and
-    so idle until m2 has docked, stands across that path at x = -0.8. Bodies pass through each
-    other (no physics): one collision m2/m3, reported once, and the run goes on to assemble —
-    but not cleanly."""
+    so idle until m2 has docked (sequential assembly), stands across that path at x = -0.8."""
     path = write_config(tmp_path)
     cfg = yaml.safe_load(path.read_text())
     cfg["modules"] = [
@@ -259,11 +257,19 @@ def test_a_follower_driving_through_an_idle_module_is_a_collision(tmp_path, swar
         {"id": "m2", "x": -1.5, "y": 0.0, "psi_deg": 0.0},
         {"id": "m3", "x": -0.8, "y": 0.1, "psi_deg": 90.0},
     ]
-    cfg["assembly"] = {"head": "m1", "order": ["m1", "m2", "m3"]}
+    cfg["assembly"] = {"head": "m1", "order": ["m1", "m2", "m3"], "strategy": "sequential"}
     # m3 stands in m2's line of sight too: with occlusion m2 would see only B (through m3's
-    # joint gap), get no fix and never move; this test is about contact, not the camera
+    # joint gap), get no fix and never move; these tests are about contact, not the camera
     cfg["perception"]["occlusion"] = False
+    cfg.update(over)
     path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_without_avoidance_driving_through_an_idle_module_is_a_collision(tmp_path, swarm_run):
+    """Avoidance off: bodies pass through each other (no physics): one collision m2/m3,
+    reported once, and the run goes on to assemble — but not cleanly."""
+    path = idle_in_the_way(tmp_path, avoidance={"enabled": False})
     code, summary, err = finish(swarm_run(path, tmp_path / "run"))
     assert code == 0, err
     assert summary["assembled"] and summary["chain"] == ["m1", "m2", "m3"]
@@ -277,6 +283,63 @@ def test_a_follower_driving_through_an_idle_module_is_a_collision(tmp_path, swar
     assert "collision: m2 hits m3" in (tmp_path / "run" / "logs" / "coordinator.log").read_text()
     entities, _ = rrd_contents(Path(summary["recording"]))
     assert "/world/collisions" in entities
+
+
+def test_with_avoidance_the_follower_drives_around_the_idle_module(tmp_path, swarm_run):
+    """The same encounter with avoidance on (the default): m2 is held back at m3, backs off,
+    swerves and docks; no collision, a clean assembly."""
+    path = idle_in_the_way(tmp_path)
+    code, summary, err = finish(swarm_run(path, tmp_path / "run"))
+    assert code == 0, err
+    assert summary["assembled"] and summary["clean"] is True and summary["collisions"] == []
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pylist()
+    m2 = [r for r in rows if r["module"] == "m2"]
+    assert min(r["v"] for r in m2) < 0  # it backed off on the way
+
+
+def crossing_config(tmp_path: Path) -> Path:
+    """Eight modules, parallel assembly, the chain's order given so that m2 (starting low, its
+    staging pose on the +y side) and m3 (starting high, staging on the -y side) cross."""
+    path = write_config(tmp_path, duration=300.0)
+    cfg = yaml.safe_load(path.read_text())
+    cfg["modules"] = [
+        {"id": "m1", "x": 0.0, "y": 0.0, "psi_deg": 0.0},
+        {"id": "m2", "x": -2.0, "y": -1.5, "psi_deg": 45.0},
+        {"id": "m3", "x": -2.0, "y": 1.5, "psi_deg": -45.0},
+        {"id": "m4", "x": -3.5, "y": 1.5, "psi_deg": 0.0},
+        {"id": "m5", "x": -3.5, "y": -1.5, "psi_deg": 0.0},
+        {"id": "m6", "x": -4.5, "y": 0.0, "psi_deg": 0.0},
+        {"id": "m7", "x": -5.0, "y": 1.8, "psi_deg": 0.0},
+        {"id": "m8", "x": -5.0, "y": -1.8, "psi_deg": 0.0},
+    ]
+    cfg["assembly"] = {"head": "m1", "order": [f"m{i}" for i in range(1, 9)],
+                       "strategy": "parallel"}
+    cfg["sim"]["step_timeout"] = 20.0
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_parallel_eight_with_a_crossing_assemble_without_contact(tmp_path, swarm_run):
+    path = crossing_config(tmp_path)
+    code, summary, err = finish(swarm_run(path, tmp_path / "run"))
+    assert code == 0, err
+    assert summary["assembled"] and summary["chain"] == [f"m{i}" for i in range(1, 9)]
+    assert summary["collisions"] == [] and summary["clean"] is True
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pylist()
+    # everyone moves at once: at some step all seven followers are staging together
+    staging_at: dict[int, int] = {}
+    for r in rows:
+        if r["phase"] == "staging":
+            staging_at[r["step"]] = staging_at.get(r["step"], 0) + 1
+    assert max(staging_at.values()) == 7
+    # the crossing is real: m2 and m3 swap sides of the x axis, at the same time
+    track = {m: [(r["step"], r["y"]) for r in rows if r["module"] == m] for m in ("m2", "m3")}
+    assert track["m2"][0][1] < 0 < max(y for _, y in track["m2"])
+    assert track["m3"][0][1] > 0 > min(y for _, y in track["m3"])
 
 
 def wait_started(run_dir: Path, timeout: float = 60.0) -> None:
