@@ -32,7 +32,8 @@ first) — or for twice that by any other, e.g. one standing in its way — back
 ``backoff_time`` its nominal command is straight reverse at half speed, then for as long
 forward at half speed with the body angle steered to 0.8 φ_max away from that neighbour, both
 still filtered; then its controller takes over again from the new pose, beside the line the
-two were on.
+two were on. A module standing still at its staging pose makes way likewise when a module of
+higher priority has pressed against it (:meth:`Avoider.crowded`), then returns.
 
 Pure numpy, no I/O. Shapes: states (4,) or (K, 4) [x, y, ψ, φ]; u (2,) [v, ω].
 """
@@ -263,7 +264,9 @@ class Avoider:
         self.backoff_left = 0.0
         """[s] of back-off still to drive"""
         self.backoff_turn = 0.0
-        """sign of ω during the back-off"""
+        """sign of φ during the back-off's swerve"""
+        self.crowded_for = 0.0
+        """[s] how long a higher-priority module has pressed against this standing one"""
 
     @staticmethod
     def _away(q: np.ndarray, other: np.ndarray) -> float:
@@ -273,6 +276,27 @@ class Avoider:
         dx, dy = float(other[0] - q[0]), float(other[1] - q[1])
         left = np.cos(psi) * dy - np.sin(psi) * dx > 0
         return -1.0 if left else 1.0
+
+    def crowded(self, q: np.ndarray, others: np.ndarray, others_params: Sequence[RobotParams],
+                others_rank: Sequence[int]) -> bool:
+        """For a module standing still (waiting at its staging pose): whether to make way. True
+        once a module of higher priority has pressed against it — covers closer than the
+        margin — for ``stuck_time``; the back-off is then armed (:meth:`command` drives it)."""
+        s = self.settings
+        _, _, h, owner = barrier_constraints(q, self.params, others, others_params, s.margin,
+                                             s.gamma)
+        close = [int(k) for k, hk in zip(owner, h, strict=True)
+                 if hk < s.margin and others_rank[int(k)] < self.rank]
+        if not close:
+            self.crowded_for = max(0.0, self.crowded_for - self.period)
+            return False
+        self.crowded_for += self.period
+        if self.crowded_for < s.stuck_time:
+            return False
+        self.crowded_for = 0.0
+        self.backoff_left = 2 * s.backoff_time
+        self.backoff_turn = self._away(q, others[close[0]])
+        return True
 
     def command(self, q: np.ndarray, u_nom: np.ndarray, others: np.ndarray,
                 others_params: Sequence[RobotParams], others_rank: Sequence[int],
@@ -310,15 +334,16 @@ class Avoider:
             slack = a @ u - b  # 0: binding
             k = int(np.argmin(slack + h))  # binding and close
             blocker = int(owner[k])
-        held = (active and not backing and abs(u_nom[0]) > 0.1 * self.scale[0]
-                and abs(u[0]) < 0.2 * abs(u_nom[0]))
+        # held back: the filter binds and leaves the module (almost) standing — whatever the
+        # nominal speed, which a controller may itself have lowered near an obstacle
+        held = active and not backing and abs(u[0]) < 0.2 * self.scale[0]
         if held and blocker is not None and blocker != partner:
             # a higher-priority blocker is yielded to at once, a lower-priority one only after
             # it had its own chance to yield first (twice the wait): a standing module, which
             # never yields, is driven around all the same
             self.blocked_for += self.period * (1.0 if others_rank[blocker] <= self.rank else 0.5)
         else:
-            self.blocked_for = 0.0
+            self.blocked_for = max(0.0, self.blocked_for - self.period)  # forgets slowly
         if self.blocked_for >= s.stuck_time and blocker is not None:
             self.blocked_for = 0.0
             self.backoff_left = 2 * s.backoff_time

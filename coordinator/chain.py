@@ -6,9 +6,11 @@ stationary (the head, or itself confirmed docked); a docking is confirmed when t
 reports ``docked`` and the truth agrees: its P at the leader's docking target frame within the
 follower's tolerance (position and heading, DESIGN §4). The chain is complete when every link
 is confirmed. With ``assembly.strategy: parallel`` every follower is first sent to its staging
-pose near its slot at once (:func:`coordinator.assembly.staging_poses`), and sent to dock when
-it stands there (phase ``waiting``) and its leader stands too: the approach then starts behind
-the slot, heading along it, clear of the others' corridors. A module that leaves, stalls or is
+pose near its slot at once (:func:`coordinator.assembly.staging_poses`) — but the head's own
+follower, whose leader stands from the start, docks at once — and sent to dock when its
+leader stands and it waits at its staging pose (phase ``waiting``) or is already in the band
+behind its slot heading along it (:meth:`ChainBuilder.behind_slot`): the approach then starts
+behind the slot, clear of the others' corridors. A module that leaves, stalls or is
 rejected is a fault; a fault on a module the chain still needs ends the assembly (it can no
 longer complete).
 
@@ -84,6 +86,8 @@ class ChainBuilder:
         self.parallel = config.assembly.strategy == "parallel"
         self.staged: set[str] = set()
         """followers sent to their staging pose (parallel assembly)"""
+        self.slots: dict[str, list[float]] = {}
+        """each follower's slot pose (its P when docked in the final chain, world)"""
         self.staging = self._staging_poses() if self.parallel else {}
 
     # -------------------------------------------------------------------------------------
@@ -119,6 +123,21 @@ class ChainBuilder:
         s = self.last.get(module)
         return s is not None and s.phase == "waiting"
 
+    def behind_slot(self, module: str) -> bool:
+        """``module`` (staging) is already where its approach may start: in the band behind its
+        slot that holds its staging pose, heading within 60° of the slot's heading."""
+        s = self.last.get(module)
+        slot = self.slots.get(module)
+        if s is None or slot is None:
+            return False
+        st = self.config.assembly.staging
+        c, si = math.cos(slot[2]), math.sin(slot[2])
+        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
+        along, across = c * dx + si * dy, -si * dx + c * dy
+        heading = math.remainder(s.q[2] - slot[2], math.tau)
+        return (-(st.back + 0.3) <= along <= -0.3 and abs(across) <= st.side + 0.15
+                and abs(heading) <= math.radians(60))
+
     def _staging_poses(self) -> dict[str, list[float]]:
         """Each follower's staging pose (world [x, y, heading]) near its slot in the final
         chain, which the head's start fixes (it stays put, each link adds a known offset)."""
@@ -128,6 +147,7 @@ class ChainBuilder:
         head = self.order[0]
         slots = slot_poses(np.asarray(self.config.module(head).q0()), len(self.order) - 1,
                            self.config.robot_for(head), self.config.robot)
+        self.slots = {f: [float(c) for c in p] for f, p in zip(self.order[1:], slots, strict=True)}
         poses = staging_poses(slots, st.back, st.side)
         return {f: [float(c) for c in p] for f, p in zip(self.order[1:], poses, strict=True)}
 
@@ -166,7 +186,7 @@ class ChainBuilder:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone or lead in self.gone:
                 continue
-            if self.parallel and f not in self.staged:
+            if self.parallel and f not in self.staged and not self.stationary(lead):
                 self.staged.add(f)
                 pose = self.staging[f]
                 actions.append(Action("assign", module=f, task="stage", leader=lead,
@@ -176,7 +196,8 @@ class ChainBuilder:
                                            f"for {lead}",
                                       data={"follower": f, "leader": lead, "task": "stage",
                                             "pose": pose}))
-            elif self.stationary(lead) and (not self.parallel or self.waiting(f)):
+            elif self.stationary(lead) and (f not in self.staged or self.waiting(f)
+                                            or self.behind_slot(f)):
                 self.assigned.add(f)
                 actions.append(Action("assign", module=f, task="dock", leader=lead,
                                       rank=self.rank[f]))

@@ -144,6 +144,8 @@ class RobotSide:
             u = self._control(readings, view)
         elif self.phase == "staging" and readings.position is not None:
             u = self._stage(readings, view)
+        elif self.phase == "waiting" and self._crowded(readings):
+            self.phase = "staging"  # make way, then return to the staging pose
         if self.phase in ("docking", "staging") and self.config.avoidance.enabled:
             u = self._avoid(u, readings, view)
         self.u = u
@@ -157,12 +159,31 @@ class RobotSide:
         q = np.array([*readings.position, readings.phi])
         local = state_in_frame(q, self.staging)
         view.estimate = [float(x) for x in local]
-        if math.hypot(local[0], local[1]) <= self.config.assembly.staging.reached:
+        if (math.hypot(local[0], local[1]) <= self.config.assembly.staging.reached
+                and self.avoider.backoff_left <= 0):
             self.phase = "waiting"
             return np.zeros(2)
         v, omega = self.controller.command(local)
         view.progress = float(self.controller.progress(local))
         return np.array([float(v), float(omega)])
+
+    def _neighbours(self, readings: Readings) -> tuple[list[str], np.ndarray, list, list[int]]:
+        """The sensed neighbours: ids, states (K, 4), geometry, priority ranks."""
+        ids = list(readings.neighbours)
+        others = np.array([readings.neighbours[m] for m in ids]).reshape(-1, 4)
+        robots = [self.config.robot_for(m) for m in ids]
+        ranks = [self.ranks.get(m, len(self.ranks) + 1) for m in ids]
+        return ids, others, robots, ranks
+
+    def _crowded(self, readings: Readings) -> bool:
+        """Waiting: whether a module of higher priority presses against it (make way)."""
+        if not self.config.avoidance.enabled or readings.position is None:
+            return False
+        ids, others, robots, ranks = self._neighbours(readings)
+        if not ids:
+            return False
+        return self.avoider.crowded(np.array([*readings.position, readings.phi]), others,
+                                    robots, ranks)
 
     def _avoid(self, u: np.ndarray, readings: Readings, view: RobotView) -> np.ndarray:
         """The safety filter on ``u`` against the sensed neighbours (while docking, the coupling
@@ -170,14 +191,11 @@ class RobotSide:
         unchanged."""
         if readings.position is None:
             return u
-        ids = list(readings.neighbours)
+        ids, others, robots, ranks = self._neighbours(readings)
         if not ids:
             return u
         partner = ids.index(self.leader) if (self.phase == "docking"
                                               and self.leader in ids) else None
-        others = np.array([readings.neighbours[m] for m in ids])
-        robots = [self.config.robot_for(m) for m in ids]
-        ranks = [self.ranks.get(m, len(self.ranks) + 1) for m in ids]
         out = self.avoider.command(np.array([*readings.position, readings.phi]), u, others,
                                    robots, ranks, partner)
         view.avoiding = out.active

@@ -117,14 +117,14 @@ def test_parallel_sends_every_follower_at_once_and_docks_each_behind_a_standing_
     b = ChainBuilder(c, ["m1", "m2", "m3", "m4"])
     q = q0s(c)
     first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
-    assert assigns(first) == [("m1", "hold", None), ("m2", "stage", "m1"),
+    assert assigns(first) == [("m1", "hold", None), ("m2", "dock", "m1"),
                               ("m3", "stage", "m2"), ("m4", "stage", "m3")]
     ranks = {a.module: a.rank for a in first if a.kind == "assign"}
     assert ranks == {"m1": 0, "m2": 1, "m3": 2, "m4": 3}
     st = {a.module: np.array(a.pose) for a in first if a.kind == "assign" and a.task == "stage"}
     slots = slot_poses(q["m1"], 3, c.robot, c.robot)
     back, side = c.assembly.staging.back, c.assembly.staging.side
-    for j, m in ((0, "m2"), (1, "m3"), (2, "m4")):
+    for j, m in ((1, "m3"), (2, "m4")):
         d = st[m][:2] - slots[j][:2]
         heading = np.array([np.cos(slots[j][2]), np.sin(slots[j][2])])
         assert d @ heading == pytest.approx(-back)  # behind its slot
@@ -133,13 +133,10 @@ def test_parallel_sends_every_follower_at_once_and_docks_each_behind_a_standing_
     x_axis = np.array([1.0, 0.0])
     assert np.sign(cross(x_axis, st["m3"][:2] - slots[1][:2])) != np.sign(
         cross(x_axis, st["m4"][:2] - slots[2][:2]))
-    # docking starts from the staging pose: m2 (behind the standing head) once it waits there
-    moving = b.step(1, 0.05, {m: state(m, q[m], "staging", step=1) for m in q})
-    assert assigns(moving) == []
-    waiting = {m: state(m, q[m], "waiting", step=2) for m in q}
-    assert assigns(b.step(2, 0.1, waiting)) == [("m2", "dock", "m1")]
-    # m3 waits too, but only once m2 is confirmed is it (and only it) sent to dock
-    assert assigns(b.step(3, 0.15, {m: state(m, q[m], "waiting", step=3) for m in q})) == []
+    # nothing new while they stage and wait: their leaders do not stand yet
+    assert assigns(b.step(1, 0.05, {m: state(m, q[m], "staging", step=1) for m in q})) == []
+    assert assigns(b.step(2, 0.1, {m: state(m, q[m], "waiting", step=2) for m in q})) == []
+    # once m2 is confirmed, m3 (waiting) and only m3 is sent to dock
     target = docking_target(q["m1"], c.robot, c.robot)
     at = np.array([target[0], target[1], target[2], 0.0])
     nxt = b.step(4, 0.2, {"m1": state("m1", q["m1"], step=4),
@@ -147,6 +144,10 @@ def test_parallel_sends_every_follower_at_once_and_docks_each_behind_a_standing_
                           "m3": state("m3", q["m3"], "waiting", step=4),
                           "m4": state("m4", q["m4"], "waiting", step=4)})
     assert assigns(nxt) == [("m3", "dock", "m2")]
+    assert b.behind_slot("m3") is False  # it waits where it started, not behind the slot
+    staged = np.array([*st["m4"], 0.0])  # m4 at its staging pose is behind its slot
+    b.last["m4"] = state("m4", staged, "staging", step=4)
+    assert b.behind_slot("m4")
 
 
 def test_a_false_docking_claim_is_a_fault_not_a_link():
