@@ -305,6 +305,7 @@ class Avoider:
         u_nom = np.asarray(u_nom, dtype=float)
         backing = self.backoff_left > 0
         if backing:
+            partner = None  # a back-off is no approach: the leader's rear body counts too
             # first half: straight back; second half: forward, steering away from the blocker
             reverse = self.backoff_left > s.backoff_time
             self.backoff_left -= self.period

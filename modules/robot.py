@@ -13,9 +13,10 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    its own localisation in the staging pose's frame; close enough (``assembly.staging.reached``)
    → phase ``waiting``, v = ω = 0, until the coordinator sends it to dock;
 4. a moving module's command then passes the safety filter
-   (:class:`artpark_core.avoidance.Avoider`) against the neighbours it senses — while docking,
-   only its front body's coupling with the leader's rear body is exempt — with the priorities
-   of the chain plan (lower slot first).
+   (:class:`artpark_core.avoidance.Avoider`) against the neighbours it senses — while docking
+   from behind its leader, roughly aligned (:func:`coupling_ahead`), only its front body's
+   coupling with the leader's rear body is exempt — with the priorities of the chain plan
+   (lower slot first).
 
 Idle, holding, waiting and docked modules command v = ω = 0. A new ``dock`` task builds a fresh
 controller and estimator for the new leader's beacons. An assignment the module cannot follow is
@@ -33,11 +34,26 @@ import numpy as np
 from artpark_core.avoidance import Avoider
 from artpark_core.controllers import Controller, make_controller
 from artpark_core.estimation import Estimator, make_estimator
-from artpark_core.kinematics import beacons_in_target, state_in_frame
+from artpark_core.kinematics import beacons_in_target, rear_frame, state_in_frame
+from artpark_core.robot import RobotParams
 from artpark_protocol.checks import CONTRADICTORY, SELF_REFERENCE, UNKNOWN_ID
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import MISADDRESSED, Assignment, Event, Phase, Rejected, RobotView
 from modules.sensors import Readings
+
+COUPLING_CONE = math.radians(30.0)
+"""The leader's rear body is exempt from the safety filter only while the follower comes from
+behind it heading within this of its rear heading — the way couplers meet; any other contact
+with it (from the side, at a steep angle) is a collision like any other."""
+
+
+def coupling_ahead(q: np.ndarray, leader_q: np.ndarray, leader: RobotParams) -> bool:
+    """Whether a follower at q (4,) approaches the leader at ``leader_q`` (4,) the way couplers
+    meet: its P behind the leader's rear axle R, its heading within :data:`COUPLING_CONE` of the
+    leader's rear heading (both as sensed)."""
+    rx, ry, psr = (float(c) for c in rear_frame(leader_q, leader))
+    behind = (q[0] - rx) * math.cos(psr) + (q[1] - ry) * math.sin(psr) < 0
+    return behind and abs(math.remainder(float(q[2]) - psr, math.tau)) <= COUPLING_CONE
 
 
 class RobotSide:
@@ -194,8 +210,12 @@ class RobotSide:
         ids, others, robots, ranks = self._neighbours(readings)
         if not ids:
             return u
-        partner = ids.index(self.leader) if (self.phase == "docking"
-                                              and self.leader in ids) else None
+        partner = None
+        if self.phase == "docking" and self.leader in ids:
+            k = ids.index(self.leader)
+            if coupling_ahead(np.array([*readings.position, readings.phi]), others[k],
+                              robots[k]):
+                partner = k
         out = self.avoider.command(np.array([*readings.position, readings.phi]), u, others,
                                    robots, ranks, partner)
         view.avoiding = out.active

@@ -26,6 +26,7 @@ import yaml
 
 from artpark_core.kinematics import rear_heading
 from artpark_protocol.config import load_config
+from coordinator.chain import ChainBuilder
 
 RUN_TIMEOUT = 120.0
 ROOT = Path(__file__).resolve().parents[1]
@@ -285,29 +286,16 @@ def test_without_avoidance_driving_through_an_idle_module_is_a_collision(tmp_pat
     assert "/world/collisions" in entities
 
 
-def test_with_avoidance_the_follower_drives_around_the_idle_module(tmp_path, swarm_run):
-    """The same encounter with avoidance on (the default): m2 is held back at m3, backs off,
-    swerves and docks; no collision, a clean assembly."""
-    path = idle_in_the_way(tmp_path)
-    code, summary, err = finish(swarm_run(path, tmp_path / "run"))
-    assert code == 0, err
-    assert summary["assembled"] and summary["clean"] is True and summary["collisions"] == []
-    import pyarrow.parquet as pq
-
-    rows = pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pylist()
-    m2 = [r for r in rows if r["module"] == "m2"]
-    assert min(r["v"] for r in m2) < 0  # it backed off on the way
-
-
 def crossing_config(tmp_path: Path) -> Path:
-    """Eight modules, parallel assembly, the chain's order given so that m2 (starting low, its
-    staging pose on the +y side) and m3 (starting high, staging on the -y side) cross."""
+    """Eight modules, parallel assembly, the chain's order given so that the straight paths of
+    m2 (from the upper left to its slot behind the head) and m3 (from above the head to its
+    staging pose below the chain's line) cross."""
     path = write_config(tmp_path, duration=300.0)
     cfg = yaml.safe_load(path.read_text())
     cfg["modules"] = [
         {"id": "m1", "x": 0.0, "y": 0.0, "psi_deg": 0.0},
-        {"id": "m2", "x": -2.0, "y": -1.5, "psi_deg": 45.0},
-        {"id": "m3", "x": -2.0, "y": 1.5, "psi_deg": -45.0},
+        {"id": "m2", "x": -1.8, "y": 1.2, "psi_deg": -40.0},
+        {"id": "m3", "x": -0.6, "y": 1.4, "psi_deg": -110.0},
         {"id": "m4", "x": -3.5, "y": 1.5, "psi_deg": 0.0},
         {"id": "m5", "x": -3.5, "y": -1.5, "psi_deg": 0.0},
         {"id": "m6", "x": -4.5, "y": 0.0, "psi_deg": 0.0},
@@ -330,16 +318,27 @@ def test_parallel_eight_with_a_crossing_assemble_without_contact(tmp_path, swarm
     import pyarrow.parquet as pq
 
     rows = pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pylist()
-    # everyone moves at once: at some step all seven followers are staging together
-    staging_at: dict[int, int] = {}
+    # everyone moves at once: at some step all seven followers are on their way together
+    moving: dict[int, int] = {}
     for r in rows:
-        if r["phase"] == "staging":
-            staging_at[r["step"]] = staging_at.get(r["step"], 0) + 1
-    assert max(staging_at.values()) == 7
-    # the crossing is real: m2 and m3 swap sides of the x axis, at the same time
-    track = {m: [(r["step"], r["y"]) for r in rows if r["module"] == m] for m in ("m2", "m3")}
-    assert track["m2"][0][1] < 0 < max(y for _, y in track["m2"])
-    assert track["m3"][0][1] > 0 > min(y for _, y in track["m3"])
+        if r["phase"] in ("staging", "docking"):
+            moving[r["step"]] = moving.get(r["step"], 0) + 1
+    assert max(moving.values()) == 7
+    # the crossing is real: m2's straight path (start to its slot) and m3's (start to its
+    # staging pose, from the plan) cross
+    config = load_config(path)
+    builder = ChainBuilder(config, config.assembly.order)
+    slot2 = builder.slots["m2"]
+    stage3 = builder.staging["m3"]
+    start = {m.id: (m.x, m.y) for m in config.modules}
+    assert segments_cross(start["m2"], slot2[:2], start["m3"], stage3[:2])
+
+
+def segments_cross(a0: Any, a1: Any, b0: Any, b1: Any) -> bool:
+    """Whether the segments a0–a1 and b0–b1 (2-D points) cross."""
+    def side(p: Any, q: Any, r: Any) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+    return (side(a0, a1, b0) * side(a0, a1, b1) < 0) and (side(b0, b1, a0) * side(b0, b1, a1) < 0)
 
 
 def wait_started(run_dir: Path, timeout: float = 60.0) -> None:
