@@ -99,9 +99,14 @@ class Limits:
         return cls(v_max=None, omega_max=None, phi_max_deg=None)
 
 
+AIM_FRACTION = 0.1
+"""The default aim as a fraction of the position tolerance (0.5 mm of 5 mm)."""
+
+
 @dataclass(frozen=True)
 class Tolerance:
-    """When a module counts as docked: position and heading error, checked on the truth."""
+    """When a module counts as docked: position and heading error, checked on the truth; and
+    the aim the robot side stops at on its estimate (:mod:`artpark_core.arrival`)."""
 
     __pydantic_config__: ClassVar[dict[str, object]] = _SCHEMA
 
@@ -109,10 +114,21 @@ class Tolerance:
     """max distance of P from the target [m]"""
     heading_deg: float = 1.0
     """max heading error [deg]"""
+    aim: float | None = None
+    """the robot side finishes its approach this close to the target on its estimate, then
+    stops and engages the latch [m]; 0 < aim < position (null: position / 10)"""
 
     def __post_init__(self) -> None:
         _finite("position", self.position)
         _finite("heading_deg", self.heading_deg)
+        _finite("aim", self.aim, optional=True)
+        if self.aim is not None and not self.aim < self.position:
+            raise ParamError("aim", f"must be < position ({self.position}), got {self.aim}")
+
+    @property
+    def aim_position(self) -> float:
+        """The aim [m]: ``aim``, or ``AIM_FRACTION`` of the position tolerance."""
+        return self.position * AIM_FRACTION if self.aim is None else self.aim
 
     @property
     def heading(self) -> float:
