@@ -8,7 +8,9 @@ State ``s = [x, y, ψ]`` (P and the front heading in the target frame), covarian
   interpolated linearly between the two encoder readings; φ̇ is the encoder's, which also knows
   when the joint sat on its stop), then x, y by eqs 1–2 at the mid-interval heading.
   Jacobian :func:`predict_jacobian`; process noise grows with the distance driven
-  (:attr:`EkfEstimator.q_dist`, :attr:`EkfEstimator.q_heading`: wheel slip, model error).
+  (:attr:`EkfEstimator.q_dist`, :attr:`EkfEstimator.q_heading`: wheel slip, model error),
+  plus a random walk in time whose std shrinks as (r/1 m)² within 1 m of the nearest beacon
+  (:attr:`EkfEstimator.q_time_range`), so that the filter averages where it can.
 * **Update** — two kinds, by how well the prior is known:
 
   - *coarse* (position std above ``linearise_frac`` = 2 % of the range to the beacons, i.e.
@@ -96,6 +98,11 @@ class EkfEstimator(Estimator):
         self.q_time_heading = math.radians(1.0)
         """Random-walk process noise per √second (position [m], heading [rad]): a floor that
         keeps the filter from trusting its own far-range linearisation too much."""
+        self.q_time_range = 1.0
+        """Within this range of the nearest beacon [m] the random-walk floor's std shrinks with
+        (r / q_time_range)², as the resection's error does (DESIGN §4): near the target the
+        linearisation is good and the filter may average over many samples (at the docking
+        pose, r ≈ 6 cm, a single resection is off by ~0.6 mm at σ = 0.2°)."""
         self.init_max_error = 1.0
         self.linearise_frac = 0.02
         """Bearing updates once the position std is below this fraction of the range."""
@@ -140,8 +147,11 @@ class EkfEstimator(Estimator):
         self.s, psi_mid = predict_pose(self.s, v, phi0, phi, dt, self.params.l1, self.params.l2)
         f = predict_jacobian(v, dt, psi_mid)
         ds = abs(v) * dt
-        qp = (self.q_dist * ds) ** 2 + self.q_time_pos ** 2 * dt
-        q = np.diag([qp, qp, (self.q_heading * ds) ** 2 + self.q_time_heading ** 2 * dt])
+        r_min = float(np.min(np.hypot(*(self.beacons - self.s[:2]).T)))
+        near = min(1.0, (r_min / self.q_time_range) ** 4)  # variance: std ∝ r²
+        qp = (self.q_dist * ds) ** 2 + near * self.q_time_pos ** 2 * dt
+        q = np.diag([qp, qp, (self.q_heading * ds) ** 2
+                     + near * self.q_time_heading ** 2 * dt])
         self.P = f @ self.P @ f.T + q
 
     def _update(self, b: np.ndarray) -> None:
