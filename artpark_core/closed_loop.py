@@ -16,6 +16,7 @@ from typing import Literal
 
 import numpy as np
 
+from artpark_core.arrival import Arrival
 from artpark_core.controllers.base import Controller
 from artpark_core.dock import ORIGIN, DockCheck, check_dock, is_docked
 from artpark_core.estimation import Estimator, ResectionEstimator
@@ -82,12 +83,20 @@ def simulate(
     tolerance: Tolerance | None = None,
     estimator: Estimator | None = None,
     stop_when_docked: bool = False,
+    arrival: Arrival | None = None,
 ) -> Trajectory:
     """Park from ``start`` = polar [e, θ1, θ2, φ] (the paper's convention) for ``duration``.
 
-    ``hold``: once docked (truth within ``tolerance``, default ``params.tolerance``) the module
-    holds still (v = ω = 0). ``stop_when_docked`` ends the run at docking (for Monte Carlo).
-    ``estimator`` (beacon feedback) defaults to :class:`ResectionEstimator`.
+    ``hold``: the coupler latch is on. The robot side decides on its estimate alone when it has
+    arrived (:class:`artpark_core.arrival.Arrival`: at the aim, or no longer improving inside
+    the tolerance), commands v = ω = 0 and asks to engage; at the next sample the latch (the
+    world side) closes if the truth is within ``tolerance`` (default ``params.tolerance``,
+    :func:`artpark_core.dock.check_dock`) — the module is docked and holds still from then on —
+    else the robot drives on (:meth:`Arrival.failed`). ``hold=False``: no latch and no
+    arrival, the controller runs the whole ``duration``; ``time_to_dock`` is then the first
+    time the truth is within tolerance. ``stop_when_docked`` ends the run at docking (for Monte
+    Carlo). ``estimator`` (beacon feedback) defaults to :class:`ResectionEstimator`;
+    ``arrival`` defaults to ``Arrival(tol, dt)``.
     """
     if not (dt > 0 and duration > 0 and math.isfinite(dt) and math.isfinite(duration)):
         raise ValueError("dt and duration must be finite and > 0")
@@ -109,16 +118,22 @@ def simulate(
     rows = np.full((n + 1, 11), np.nan)  # t x y psi phi e th1 th2 v omega progress
     ests = np.full((n + 1, 4), np.nan)
     quality = np.full(n + 1, np.nan)
+    arrive = arrival or Arrival(tol, dt)
+    arrive.reset()
     polar_ref = start
     u = np.zeros(2)
+    engage = False  # the robot side asked, stopped, to engage the latch
     docked_at: float | None = None
     k_end = n
     for k in range(n + 1):
         t = k * dt
         q = plant.q
         polar_ref = to_polar(q, ref=polar_ref)
-        if docked_at is None and is_docked(q, ORIGIN, tol):
-            docked_at = t
+        if docked_at is None and (engage or not hold) and is_docked(q, ORIGIN, tol):
+            docked_at = t  # world side: the latch closes, decided on the truth
+        elif engage:
+            arrive.failed()  # robot side: it did not latch, drive on
+        engage = False
         if feedback == "truth":
             estimate = q.copy()
         else:
@@ -128,6 +143,9 @@ def simulate(
         if docked_at is not None and hold:
             u = np.zeros(2)
             value = float("nan")
+        elif hold and arrive.update(estimate):
+            u, engage = np.zeros(2), True
+            value = controller.progress(estimate)
         else:
             u = np.asarray(controller.command(estimate), dtype=float)
             value = controller.progress(estimate)

@@ -14,7 +14,7 @@ of step k − 1, and the hub forwards in order):
 1. the world side senses (:meth:`~modules.world.WorldSide.sense`),
 2. the robot side decides on those readings alone (:meth:`~modules.robot.RobotSide.step`),
 3. the process publishes its state, telemetry and events,
-4. the world side integrates the command.
+4. the world side integrates the command (and notes whether it asks to engage the latch).
 
 Exits on the coordinator's ``done`` event, when the coordinator leaves, or on SIGTERM/SIGINT —
 always closing its zenoh session.
@@ -180,7 +180,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                                              q=[float(x) for x in q], phase=robot.phase,
                                              leader=robot.leader,
                                              docked_to=robot.docked_to)))
-            world.integrate(u)
+            world.integrate(u, engage=robot.engage)
         why = "signal" if stop.signum and stop.signum > 0 else "done"
         event("stopped", f"{module_id} stopped ({why})",
               {"dropped": drops.count, "steps": last_step + 1})

@@ -5,9 +5,13 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
 
 1. the coupler latched → phase ``docked``, the controller is dropped, v = ω = 0 from now on;
 2. otherwise, while docking: the estimator (:mod:`artpark_core.estimation`) turns the bearings,
-   φ and the last command into the state in the target frame, and the controller
-   (:mod:`artpark_core.controllers`) turns that into (v, ω); no usable estimate yet → stand
-   still rather than guess.
+   φ and the last command into the state in the target frame; on that estimate alone
+   :class:`artpark_core.arrival.Arrival` decides whether the module has arrived — then it
+   stops (v = ω = 0) and asks to engage the latch (:attr:`RobotSide.engage`, which the world
+   side sees with the command) — and otherwise the controller (:mod:`artpark_core.controllers`)
+   turns the estimate into (v, ω); no usable estimate yet → stand still rather than guess.
+   An engage that did not latch (the truth was out of tolerance) → drive on
+   (:meth:`~artpark_core.arrival.Arrival.failed`).
 
 Idle, holding and docked modules command v = ω = 0. A new ``dock`` task builds a fresh
 controller and estimator for the new leader's beacons. An assignment the module cannot follow is
@@ -22,6 +26,7 @@ import math
 
 import numpy as np
 
+from artpark_core.arrival import Arrival
 from artpark_core.controllers import Controller, make_controller
 from artpark_core.estimation import Estimator, make_estimator
 from artpark_core.kinematics import beacons_in_target
@@ -46,7 +51,10 @@ class RobotSide:
         self.docked_to: str | None = None
         self.controller: Controller | None = None
         self.estimator: Estimator | None = None
+        self.arrival: Arrival | None = None
         self.u = np.zeros(2)
+        self.engage = False
+        """this step's command asks the latch to close (the module has arrived, stopped)"""
 
     @property
     def leader(self) -> str | None:
@@ -91,6 +99,7 @@ class RobotSide:
             self.controller = make_controller(self.config.controller.name, self.params,
                                               self.config.controller.gains)
             self.controller.reset(None)
+            self.arrival = Arrival(self.params.tolerance, self.period)
             self.estimator = None
             if self.beacon_feedback:
                 beacons = beacons_in_target(self.config.robot_for(a.leader), self.params)
@@ -108,12 +117,16 @@ class RobotSide:
         """The command (v, ω) for this step from its readings, and what the robot saw."""
         view = RobotView(controller=self.config.controller.name)
         u = np.zeros(2)
+        engaged, self.engage = self.engage, False
         if self.phase == "docking" and readings.latched:
             self.phase = "docked"
             self.docked_to = self.leader
-            self.controller = None
+            self.controller = self.arrival = None
         elif self.phase == "docking" and (readings.pose is not None
                                           or readings.bearings is not None):
+            if engaged:
+                assert self.arrival is not None
+                self.arrival.failed()  # asked to engage, the latch did not close: drive on
             u = self._control(readings, view)
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
@@ -135,6 +148,11 @@ class RobotSide:
         view.estimate = [float(x) for x in estimate]
         if not np.all(np.isfinite(estimate)):
             return np.zeros(2)  # nothing usable yet: stand still rather than guess
+        assert self.arrival is not None
+        if self.arrival.update(estimate):
+            self.engage = True  # arrived: stop and engage
+            view.progress = float(self.controller.progress(estimate))
+            return np.zeros(2)
         v, omega = self.controller.command(estimate)
         view.progress = float(self.controller.progress(estimate))
         return np.array([float(v), float(omega)])

@@ -13,9 +13,12 @@ Sensors (DESIGN.md §4):
   module's heading, Gaussian noise of ``perception.sigma_deg`` from the module's own seeded
   Generator, NaN beyond ``perception.max_range``; with ``perception.feedback: truth`` a perfect
   pose sensor instead (the exact state in the target frame);
-* coupler latch — closes when the front coupler meets the leader's rear coupler: P at the
-  leader's docking target within tolerance (:func:`artpark_core.dock.check_dock`), and stays
-  closed. Latching is announced by a ``docked`` event that carries the errors on the truth.
+* coupler latch — closes when the robot side asks it to (its last command stopped the module
+  and said *engage*, :meth:`WorldSide.integrate`) and the front coupler meets the leader's
+  rear coupler: P at the leader's docking target within tolerance
+  (:func:`artpark_core.dock.check_dock`, on the truth); then it stays closed. A module that
+  merely passes through the tolerance, or still moves, does not latch. Latching is announced
+  by a ``docked`` event that carries the errors on the truth.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ class WorldSide:
         self.truth_feedback = config.perception.feedback == "truth"
         self._polar_ref: np.ndarray | None = None
         self._tracked: str | None = None
+        self._engage = False
+        """the last command stopped the module and asked to engage the latch"""
 
     @property
     def q(self) -> np.ndarray:
@@ -76,7 +81,7 @@ class WorldSide:
         truth.e, truth.theta1, truth.theta2 = (float(x) for x in self._polar_ref[:3])
         truth.heading_error = float(local[2])
         check = check_dock(q, target, self.params.tolerance)
-        if check.docked:
+        if self._engage and check.docked:
             event = Event(swarm=self.config.swarm, module=self.id, step=step, sim_time=t,
                           kind="docked", text=f"docked to {leader}",
                           data={"leader": leader, "position_error": check.position_error,
@@ -88,8 +93,13 @@ class WorldSide:
                      max_range=self.max_range)
         return Readings(phi=float(q[3]), bearings=b), truth, []
 
-    def integrate(self, u: np.ndarray) -> None:
-        """Advance the plant over one control period (``substeps`` RK4 steps, command held)."""
+    def integrate(self, u: np.ndarray, engage: bool = False) -> None:
+        """Advance the plant over one control period (``substeps`` RK4 steps, command held).
+
+        ``engage``: the robot side asks the latch to close; it counts only with the module
+        stopped (v = ω = 0: the kinematic plant then stands still), and the next
+        :meth:`sense` decides it on the truth."""
+        self._engage = bool(engage) and not np.any(np.asarray(u, dtype=float))
         sim = self.config.sim
         for _ in range(sim.substeps):
             self.plant.step(u, sim.dt)

@@ -69,18 +69,34 @@ def test_beacons_beyond_the_range_are_nan():
     assert r.bearings is not None and np.all(np.isnan(r.bearings))
 
 
-def test_the_latch_closes_at_the_target_and_reports_the_truth_errors():
+def test_the_latch_closes_when_asked_at_the_target_and_reports_the_truth_errors():
     c = config(TWO)
     lead = np.asarray(c.module("m1").q0())
     w = WorldSide(c, "m2")
     target = docking_target(lead, c.robot, c.robot)
     w.plant.q = np.array([target[0] - 0.003, target[1], target[2], 0.0])
+    r, _, events = w.sense(6, 0.3, "m1", lead)
+    assert not r.latched and not events  # inside the tolerance, but nobody asked
+    w.integrate(np.zeros(2), engage=True)
     r, _, events = w.sense(7, 0.35, "m1", lead)
     assert r.latched and r.bearings is None
     assert [e.kind for e in events] == ["docked"]
     assert events[0].data["position_error"] == pytest.approx(0.003)
     w.plant.q = np.array([target[0] - 0.03, target[1], target[2], 0.0])
-    assert not w.sense(8, 0.4, "m1", lead)[0].latched
+    w.integrate(np.zeros(2), engage=True)
+    assert not w.sense(8, 0.4, "m1", lead)[0].latched  # asked, but out of tolerance
+
+
+def test_the_latch_does_not_close_while_the_module_still_moves():
+    c = config(TWO)
+    lead = np.asarray(c.module("m1").q0())
+    w = WorldSide(c, "m2")
+    target = docking_target(lead, c.robot, c.robot)
+    w.plant.q = np.array([target[0] - 0.004, target[1], target[2], 0.0])
+    w.integrate(np.array([0.02, 0.0]), engage=True)  # creeping on at 2 cm/s
+    r, _, events = w.sense(7, 0.35, "m1", lead)
+    assert not r.latched and not events
+    assert np.hypot(*state_in_frame(w.q, target)[:2]) < c.robot.tolerance.position
 
 
 def test_truth_feedback_is_a_perfect_pose_sensor():
@@ -114,21 +130,23 @@ def test_robot_docks_with_truth_feedback_and_then_holds_still():
     dock_m2(robot)
     docked_at = None
     for k in range(1200):
-        readings, _, _ = world.sense(k, k * 0.05, robot.tracking, lead)
+        readings, _, events = world.sense(k, k * 0.05, robot.tracking, lead)
         u, _ = robot.step(readings)
-        world.integrate(u)
+        world.integrate(u, engage=robot.engage)
         if robot.phase == "docked":
             docked_at = k
             break
     assert docked_at is not None, "did not dock within 60 s"
     assert robot.docked_to == "m1" and robot.tracking is None
+    # it drove on to its aim on the (here perfect) estimate, well inside the 5 mm tolerance
+    assert events[0].data["position_error"] <= c.robot.tolerance.aim_position
     q = world.q.copy()
     for k in range(docked_at + 1, docked_at + 20):
         readings, _, _ = world.sense(k, k * 0.05, robot.tracking, lead)
         assert readings.bearings is None and readings.pose is None  # the camera is off
         u, view = robot.step(readings)
         assert robot.phase == "docked" and view.v == 0 and view.omega == 0
-        world.integrate(u)
+        world.integrate(u, engage=robot.engage)
     assert np.array_equal(world.q, q)
 
 
