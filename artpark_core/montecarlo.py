@@ -136,7 +136,8 @@ def _pct(values: np.ndarray, q: float) -> float | None:
 def summarize(results: Sequence[RunResult]) -> dict:
     """Per-controller statistics (one controller's JSON row of ``bench-docking``; degrees).
 
-    ``time_ratio_*`` over successes; final errors and φ over all runs (p95); ``docked_rate``
+    ``time_ratio_*`` over successes; final errors and φ over all runs (p95; the position error
+    also its median) [m]; ``docked_rate``
     counts pose-only docking (5 mm, 1°) whatever the body angle; ``failures`` the indices of
     failing starts.
     """
@@ -155,6 +156,7 @@ def summarize(results: Sequence[RunResult]) -> dict:
         "time_ratio_median": _pct(ratios, 50),
         "time_ratio_p95": _pct(ratios, 95),
         "final_phi_deg_p95": _pct(phi, 95),
+        "final_position_error_median": _pct(pos, 50),
         "final_position_error_p95": _pct(pos, 95),
         "final_heading_error_deg_p95": _pct(head, 95),
         "peak_phi_deg_p95": _pct(peak, 95),

@@ -140,15 +140,17 @@ def print_table(summary: dict[str, dict], estimators: dict[str, str], default: s
 
     table = Table(title=title)
     for col in ("controller", "estimator", "success", "T/T0 median", "T/T0 p95",
-                "final |φ| p95 [°]", "final pos p95 [mm]", "final head p95 [°]",
+                "final |φ| p95 [°]", "final pos median [mm]", "final pos p95 [mm]",
+                "final head p95 [°]",
                 "peak |φ| max [°]", "failures"):
         table.add_column(escape(col), justify="right" if col != "controller" else "left")
     for name, s in summary.items():
         label = f"{name} (default)" if name == default else name
-        pos = s["final_position_error_p95"]
+        pos, pos50 = s["final_position_error_p95"], s["final_position_error_median"]
         table.add_row(label, estimators[name], f"{100 * s['success_rate']:.1f} %",
                       _fmt(s["time_ratio_median"]), _fmt(s["time_ratio_p95"]),
-                      _fmt(s["final_phi_deg_p95"]), _fmt(None if pos is None else 1e3 * pos),
+                      _fmt(s["final_phi_deg_p95"]), _fmt(None if pos50 is None else 1e3 * pos50),
+                      _fmt(None if pos is None else 1e3 * pos),
                       _fmt(s["final_heading_error_deg_p95"]), _fmt(s["peak_phi_deg_max"], ".1f"),
                       str(len(s["failures"])))
     Console(stderr=to_stderr, width=max(150, Console(stderr=to_stderr).width)).print(table)
