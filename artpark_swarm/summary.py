@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 from pydantic import ValidationError
 
 from artpark_protocol.config import SwarmConfig
@@ -31,7 +32,7 @@ def build_summary(config: SwarmConfig, result: RunResult | None, pids: dict[str,
                   wall_time: float, recording: str) -> dict[str, Any]:
     """``summary.json``: the result's fields (empty ones without a result), every configured
     module with its pid, the wall time and the recording's path. ``clean``: assembled and no
-    collision on the way."""
+    collision on the way; ``dock_position_error_median``/``_p95`` over the run's docks [m]."""
     r = result or RunResult(assembled=False, reason="no result")
     data = r.model_dump(mode="json")
     modules = {m: {"pid": pids.get(m), **(data["modules"].get(m) or NO_MODULE_RESULT)}
@@ -44,11 +45,22 @@ def build_summary(config: SwarmConfig, result: RunResult | None, pids: dict[str,
         "wall_time": wall_time,
         "modules": modules,
         "docks": data["docks"],
+        **dock_error_stats([d.position_error for d in r.docks]),
         "faults": data["faults"],
         "collisions": data["collisions"],
         "clean": r.assembled and not r.collisions,
         "recording": recording,
     }
+
+
+def dock_error_stats(errors: list[float]) -> dict[str, float | None]:
+    """Median and p95 (linear interpolation) of the docks' position errors [m]; None without
+    a dock."""
+    if not errors:
+        return {"dock_position_error_median": None, "dock_position_error_p95": None}
+    e = np.asarray(errors, dtype=float)
+    return {"dock_position_error_median": float(np.percentile(e, 50)),
+            "dock_position_error_p95": float(np.percentile(e, 95))}
 
 
 def _fmt(value: float | None, fmt: str, scale: float = 1.0) -> str:
@@ -78,6 +90,10 @@ def print_summary(summary: dict[str, Any], reason: str) -> None:
     for d in summary["docks"]:
         out.append(f"  dock {d['follower']} -> {d['leader']}: {d['position_error'] * 1000:.2f} mm, "
                    f"{d['heading_error_deg']:.2f} deg at {d['sim_time']:.2f} s")
+    if summary.get("dock_position_error_median") is not None:
+        out.append(f"  dock position error: median "
+                   f"{summary['dock_position_error_median'] * 1000:.2f} mm, p95 "
+                   f"{summary['dock_position_error_p95'] * 1000:.2f} mm")
     for fl in summary["faults"]:
         out.append(f"  fault: {fl['module']} {fl['kind']} at {fl['sim_time']:.2f} s")
     for c in summary.get("collisions", []):

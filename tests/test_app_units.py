@@ -136,7 +136,19 @@ def test_the_summary_is_the_done_events_result_plus_what_the_launcher_knows():
     assert s["docks"] == [r.docks[0].model_dump()] and s["faults"][0]["kind"] == "rejected"
     assert (s["wall_time"], s["recording"]) == (3.5, "run/recording.rrd")
     assert s["collisions"] == [] and s["clean"] is True
+    assert s["dock_position_error_median"] == s["dock_position_error_p95"] == 0.001
     json.dumps(s, allow_nan=False)
+
+
+def test_the_summary_gives_median_and_p95_of_the_dock_errors():
+    r = result()
+    r.docks = [DockRecord(follower="m2", leader="m1", sim_time=1.0 + i, position_error=e,
+                          heading_error_deg=0.1) for i, e in enumerate((0.004, 0.001, 0.002))]
+    s = build_summary(CONFIG, r, {}, 1.0, "r.rrd")
+    assert s["dock_position_error_median"] == pytest.approx(0.002)
+    assert s["dock_position_error_p95"] == pytest.approx(0.0038)  # 0.002 + 0.9 * 0.002
+    none = build_summary(CONFIG, None, {}, 1.0, "r.rrd")
+    assert none["dock_position_error_median"] is None and none["dock_position_error_p95"] is None
 
 
 def test_a_collision_makes_an_assembled_run_unclean(capsys):
@@ -170,6 +182,7 @@ def test_the_printed_summary_names_chain_docks_and_faults(capsys):
     out = capsys.readouterr().out
     assert "ASSEMBLED: m1 <- m2" in out
     assert "dock m2 -> m1: 1.00 mm, 0.20 deg at 1.90 s" in out
+    assert "dock position error: median 1.00 mm, p95 1.00 mm" in out
     assert "fault: m2 rejected at 0.50 s" in out
     assert "40 steps" in out and "(assembled)" in out
     print_summary(build_summary(CONFIG, None, {}, 1.0, "r.rrd"), "no result")
