@@ -142,3 +142,7 @@ def test_a_modules_robot_side_never_sees_the_truth():
         for target in EDGES[side]:
             assert target not in ("modules.world", "artpark_core.plant", "artpark_core.dock")
     assert "modules.sensors" in EDGES["modules.robot"]
+    # nor does its decision that it has arrived (the latch decides on the truth, world side)
+    assert "artpark_core.arrival" in EDGES["modules.robot"]
+    assert not set(EDGES["artpark_core.arrival"]) & {"artpark_core.dock", "artpark_core.plant",
+                                                     "artpark_core.kinematics"}

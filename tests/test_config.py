@@ -158,6 +158,9 @@ def test_schema_describes_every_key_and_forbids_unknown_ones():
     ({"limits": {"v_max": -1}}, "robot.limits.v_max: must be > 0"),
     ({"limits": {"phi_max_deg": 180}}, "robot.limits.phi_max_deg: must be < 180"),
     ({"tolerance": {"position": 0}}, "robot.tolerance.position: must be > 0"),
+    ({"tolerance": {"aim": 0.006}}, "robot.tolerance.aim: must be < position (0.005)"),
+    ({"tolerance": {"position": 0.002, "aim": 0.002}}, "robot.tolerance.aim: must be < position"),
+    ({"tolerance": {"aim": 0}}, "robot.tolerance.aim: must be > 0"),
     ({"beacons": [[0, 0], [0, 0], [1, 0]]}, "robot.beacons: beacons 0 and 1 coincide"),
     ({"beacons": [[0, 0], [1, 0]]}, "robot.beacons"),
 ])
@@ -273,7 +276,7 @@ def test_every_config_validate_accepts_is_one_every_process_can_read(tmp_path):
                 continue
             accepted += 1
             dumped = c.model_dump_json()
-            optional = ("json5", "gains", "estimator", "credentials", "dictionary", "tls")
+            optional = ("json5", "gains", "estimator", "credentials", "dictionary", "tls", "aim")
             for name in optional:  # fields that are null when not given, not numbers
                 dumped = dumped.replace(f'"{name}":null', "")
             assert "null" not in dumped, (leaf, value)
