@@ -39,7 +39,7 @@ class ArrivalTuning:
     """When "no longer improving" holds (seconds, metres). Defaults measured with
     ``bench-docking``."""
 
-    window: float = 0.25
+    window: float = 0.15
     """length of each of the two windows compared [s]"""
     min_gain: float = 2e-4
     """the newer window's mean error must be this much smaller to count as improving [m]"""

@@ -47,8 +47,9 @@ def test_arrives_at_the_aim_and_not_before():
 
 def test_inside_the_tolerance_but_still_improving_is_not_arrived():
     a = Arrival(TOL, DT)
-    # 4.5 mm → 0.6 mm at a steady 0.07 mm a step: inside the tolerance, never at the aim
-    xs = np.linspace(-0.0045, -0.0006, 60)
+    # 4.5 mm → 0.6 mm at a steady 0.1 mm a step (2 mm/s): inside the tolerance, never at
+    # the aim, and each window's mean 0.3 mm below the one before (> min_gain)
+    xs = np.linspace(-0.0045, -0.0006, 40)
     assert not any(feed(a, [est(x) for x in xs]))
 
 

@@ -24,8 +24,10 @@ a stable first-order lag (length ≈ l2) towards the angle sin φ = D·κ of a s
   y = 0, ψ_d = −atan(y/Δ), κ = k_h·(ψ_d − ψ) (:func:`los_heading`, :func:`curvature_command`),
   with k_h = 4/Δ (critically damped in arc length: y'' + k_h·y' + (k_h/Δ)·y = 0). y, ψ and φ
   all decay with distance, so arriving along the line means arriving straight. The speed
-  along the line falls only in the last ``x_slow`` (v ∝ remaining distance: exponential, true
-  convergence, ≈ 0.4 s from 5 cm to 5 mm at full speed).
+  along the line falls only in the last ``x_slow`` = 3 cm (v ∝ remaining distance:
+  exponential, true convergence, time constant x_slow/v_max = 0.1 s at full speed, ≈ 0.4 s
+  from 3 cm to the 0.5 mm aim where the robot stops, :mod:`artpark_core.arrival`; stable
+  at the swarm's 0.05 s control period).
 * **Staged approach.** APPROACH plans the shortest forward Dubins path (turn radius
   1/(0.9·κ_max)) to a pre-dock pose G = (−L, 0, 0) behind the target (:func:`dubins_paths`)
   and tracks it — progress by projection onto the current arc or line, κ = κ_path + k_h·
@@ -84,8 +86,9 @@ class DockingTuning:
     """Δ, line-of-sight lookahead on the docking line [m]."""
     predock: float = 0.8
     """L, the pre-dock point G = (−L, 0) the approach aims for [m]."""
-    x_slow: float = 0.06
-    """Speed ∝ remaining distance inside this distance of the target [m]."""
+    x_slow: float = 0.03
+    """Speed ∝ remaining distance inside this distance of the target [m] (was 0.06 while the
+    latch closed at the 5 mm boundary; 0.03 recovers the time the last 5 mm now take)."""
     phi_lim_deg: float = 50.0
     """Steady body angle allowed by κ_max (margin below the joint stop) [deg]."""
     enter_heading_deg: float = 60.0
