@@ -7,7 +7,9 @@ sequence derived from one seed), no I/O. Parallel execution lives in the CLI
 
 Success: the truth at the end of the run is within the position and heading
 tolerance of the target (default 5 mm, 1°) **and** |φ| ≤ ``phi_ok`` (5°). The runs use
-``hold=True``: once docked the module holds still (v = ω = 0), so the truth cannot move
+``hold=True``: the latch closes when the robot, stopped on its estimate at the aim or no longer
+improving (:mod:`artpark_core.arrival`), asks and the truth is within tolerance; once docked
+the module holds still (v = ω = 0), so the truth cannot move
 afterwards and the run may end at docking (``stop_when_docked``) — the final state *is* the
 docked state. Runs that never dock go the full duration.
 """
