@@ -5,9 +5,13 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
 
 1. the coupler latched → phase ``docked``, the controller is dropped, v = ω = 0 from now on;
 2. otherwise, while docking: the estimator (:mod:`artpark_core.estimation`) turns the bearings,
-   φ and the last command into the state in the target frame, and the controller
-   (:mod:`artpark_core.controllers`) turns that into (v, ω); no usable estimate yet → stand
-   still rather than guess.
+   φ and the last command into the state in the target frame; on that estimate alone
+   :class:`artpark_core.arrival.Arrival` decides whether the module has arrived — then it
+   stops (v = ω = 0) and asks to engage the latch (:attr:`RobotSide.engage`, which the world
+   side sees with the command) — and otherwise the controller (:mod:`artpark_core.controllers`)
+   turns the estimate into (v, ω); no usable estimate yet → stand still rather than guess.
+   An engage that did not latch (the truth was out of tolerance) → drive on
+   (:meth:`~artpark_core.arrival.Arrival.failed`).
 
 3. while staging (parallel assembly): the controller drives to the staging pose, fed with
    its own localisation in the staging pose's frame; close enough (``assembly.staging.reached``)
@@ -31,6 +35,7 @@ import math
 
 import numpy as np
 
+from artpark_core.arrival import Arrival
 from artpark_core.avoidance import Avoider
 from artpark_core.controllers import Controller, make_controller
 from artpark_core.estimation import Estimator, make_estimator
@@ -71,7 +76,10 @@ class RobotSide:
         self.docked_to: str | None = None
         self.controller: Controller | None = None
         self.estimator: Estimator | None = None
+        self.arrival: Arrival | None = None
         self.u = np.zeros(2)
+        self.engage = False
+        """this step's command asks the latch to close (the module has arrived, stopped)"""
         self.staging: np.ndarray | None = None
         """(3,) the staging pose [x, y, heading] (world) while staging or waiting"""
         self.avoider = Avoider(self.params, self.period, config.avoidance)
@@ -126,6 +134,7 @@ class RobotSide:
             self.controller = make_controller(self.config.controller.name, self.params,
                                               self.config.controller.gains)
             self.controller.reset(None)
+            self.arrival = Arrival(self.params.tolerance, self.period)
             self.estimator = None
             if self.beacon_feedback:
                 beacons = beacons_in_target(self.config.robot_for(a.leader), self.params)
@@ -151,18 +160,23 @@ class RobotSide:
         """The command (v, ω) for this step from its readings, and what the robot saw."""
         view = RobotView(controller=self.config.controller.name)
         u = np.zeros(2)
+        engaged, self.engage = self.engage, False
         if self.phase == "docking" and readings.latched:
             self.phase = "docked"
             self.docked_to = self.leader
-            self.controller = None
+            self.controller = self.arrival = None
         elif self.phase == "docking" and (readings.pose is not None
                                           or readings.bearings is not None):
+            if engaged:
+                assert self.arrival is not None
+                self.arrival.failed()  # asked to engage, the latch did not close: drive on
             u = self._control(readings, view)
         elif self.phase == "staging" and readings.position is not None:
             u = self._stage(readings, view)
         elif self.phase == "waiting" and self._crowded(readings):
             self.phase = "staging"  # make way, then return to the staging pose
-        if self.phase in ("docking", "staging") and self.config.avoidance.enabled:
+        if (self.phase in ("docking", "staging") and self.config.avoidance.enabled
+                and not self.engage):  # arrived and stopped: nothing to filter
             u = self._avoid(u, readings, view)
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
@@ -238,6 +252,11 @@ class RobotSide:
         view.estimate = [float(x) for x in estimate]
         if not np.all(np.isfinite(estimate)):
             return np.zeros(2)  # nothing usable yet: stand still rather than guess
+        assert self.arrival is not None
+        if self.arrival.update(estimate):
+            self.engage = True  # arrived: stop and engage
+            view.progress = float(self.controller.progress(estimate))
+            return np.zeros(2)
         v, omega = self.controller.command(estimate)
         view.progress = float(self.controller.progress(estimate))
         return np.array([float(v), float(omega)])
