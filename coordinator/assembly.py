@@ -60,14 +60,26 @@ def travel_cost(positions: np.ndarray, slots: np.ndarray) -> np.ndarray:
     return np.hypot(d[..., 0], d[..., 1])
 
 
+def goals(slots: np.ndarray, staging: tuple[float, float] | None) -> np.ndarray:
+    """Where each slot's follower drives first: the slot itself (sequential), or (parallel,
+    ``staging`` = (back, side)) its staging pose — except the first slot's, whose leader, the
+    head, stands from the start, so its follower docks at once."""
+    if staging is None or len(slots) == 0:
+        return slots
+    out = staging_poses(slots, *staging)
+    out[0] = slots[0]
+    return out
+
+
 def order_behind(head_id: str, ids: Sequence[str], q0: Mapping[str, np.ndarray],
-                 robots: Mapping[str, RobotParams], slot_robot: RobotParams
-                 ) -> tuple[list[str], float]:
-    """Least-travel order (head first) of ``ids`` behind ``head_id``, and its total travel [m]."""
+                 robots: Mapping[str, RobotParams], slot_robot: RobotParams,
+                 staging: tuple[float, float] | None = None) -> tuple[list[str], float]:
+    """Least-travel order (head first) of ``ids`` behind ``head_id``, and its total travel [m]
+    to the followers' first goals (:func:`goals`)."""
     rest = [m for m in ids if m != head_id]
     if not rest:
         return [head_id], 0.0
-    slots = slot_poses(q0[head_id], len(rest), robots[head_id], slot_robot)
+    slots = goals(slot_poses(q0[head_id], len(rest), robots[head_id], slot_robot), staging)
     pos = np.array([np.asarray(q0[m], dtype=float)[:2] for m in rest])
     cost = travel_cost(pos, slots)
     rows, cols = linear_sum_assignment(cost)
@@ -79,11 +91,14 @@ def order_behind(head_id: str, ids: Sequence[str], q0: Mapping[str, np.ndarray],
 
 def plan_chain(ids: Sequence[str], q0: Mapping[str, np.ndarray],
                robots: Mapping[str, RobotParams], slot_robot: RobotParams,
-               head: str = "auto", order: Sequence[str] | str = "auto") -> list[str]:
+               head: str = "auto", order: Sequence[str] | str = "auto",
+               staging: tuple[float, float] | None = None) -> list[str]:
     """The chain to build, head first.
 
     ``order`` a list: taken as it is. Otherwise ``head`` (an id, or ``auto``: the head of least
-    total travel) with the followers in least-travel order behind it.
+    total travel) with the followers in least-travel order behind it — travel to the slots, or
+    with ``staging`` (parallel assembly: (back, side)) to the staging poses (:func:`goals`), so
+    that a module on one side of the chain's line tends to wait on that side.
     """
     if not isinstance(order, str):
         if sorted(order) != sorted(ids):
@@ -96,7 +111,7 @@ def plan_chain(ids: Sequence[str], q0: Mapping[str, np.ndarray],
     for h in heads:
         if h not in ids:
             raise ValueError(f"unknown head {h!r}")
-        chain, cost = order_behind(h, ids, q0, robots, slot_robot)
+        chain, cost = order_behind(h, ids, q0, robots, slot_robot, staging)
         if best is None or cost < best[0] - 1e-12:
             best = (cost, chain)
     assert best is not None
