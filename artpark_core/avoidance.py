@@ -29,9 +29,10 @@ neighbours' poses are a step old and noisy (:data:`DEFAULT_MARGIN`).
 at the margin. A module that has been held back (:attr:`Avoider.blocked_for`) for
 ``stuck_time`` by a neighbour of higher or equal priority (the coordinator's ranks, lower
 first) — or for twice that by any other, e.g. one standing in its way — backs off: for
-``backoff_time`` its nominal command is straight reverse at half speed, then for as long
-forward at half speed with the body angle steered to 0.8 φ_max away from that neighbour, both
-still filtered; then its controller takes over again from the new pose, beside the line the
+``backoff_time`` its nominal command is straight away from that neighbour at half speed
+(reverse if it is ahead, forward if behind), then for as long back the way it was going at
+half speed with the body angle steered to 0.8 φ_max so that it passes beside the neighbour,
+both still filtered; then its controller takes over again from the new pose, beside the line the
 two were on. A module standing still at its staging pose makes way likewise when a module of
 higher priority has pressed against it (:meth:`Avoider.crowded`), then returns.
 
@@ -265,17 +266,26 @@ class Avoider:
         """[s] of back-off still to drive"""
         self.backoff_turn = 0.0
         """sign of φ during the back-off's swerve"""
+        self.backoff_dir = 1.0
+        """+1: the blocker was ahead (back off in reverse), −1: behind (back off forward)"""
         self.crowded_for = 0.0
         """[s] how long a higher-priority module has pressed against this standing one"""
 
-    @staticmethod
-    def _away(q: np.ndarray, other: np.ndarray) -> float:
-        """The sign of φ that, driving forward, turns the front away from ``other``'s P (eq. 3:
-        v > 0 and φ > 0 turn ψ up, to the left); straight ahead: to the left."""
+    def _arm(self, q: np.ndarray, other: np.ndarray) -> None:
+        """Arm a back-off from ``other``: first away from it along the own heading (reverse if
+        it is ahead of P, forward if behind), then back toward the way it was going with the
+        body angle set so that the travel direction turns away from ``other``'s side (eq. 3:
+        ψ̇ = v·sin φ / D once ω has set φ, so the sign of φ is that of the wanted turn times
+        the sign of v)."""
         psi = float(q[2])
         dx, dy = float(other[0] - q[0]), float(other[1] - q[1])
-        left = np.cos(psi) * dy - np.sin(psi) * dx > 0
-        return -1.0 if left else 1.0
+        ahead = math.cos(psi) * dx + math.sin(psi) * dy >= 0
+        self.backoff_dir = 1.0 if ahead else -1.0
+        # travel of the swerve: +e(ψ) if the blocker was ahead, −e(ψ) if behind
+        left = self.backoff_dir * (math.cos(psi) * dy - math.sin(psi) * dx) > 0
+        turn = -1.0 if left else 1.0  # clockwise away from a blocker on the left
+        self.backoff_turn = turn * self.backoff_dir
+        self.backoff_left = 2 * self.settings.backoff_time
 
     def crowded(self, q: np.ndarray, others: np.ndarray, others_params: Sequence[RobotParams],
                 others_rank: Sequence[int]) -> bool:
@@ -294,8 +304,7 @@ class Avoider:
         if self.crowded_for < s.stuck_time:
             return False
         self.crowded_for = 0.0
-        self.backoff_left = 2 * s.backoff_time
-        self.backoff_turn = self._away(q, others[close[0]])
+        self._arm(q, others[close[0]])
         return True
 
     def command(self, q: np.ndarray, u_nom: np.ndarray, others: np.ndarray,
@@ -309,12 +318,13 @@ class Avoider:
             # first half: straight back; second half: forward, steering away from the blocker
             reverse = self.backoff_left > s.backoff_time
             self.backoff_left -= self.period
+            v = 0.5 * self.scale[0] * self.backoff_dir
             if reverse:
-                u_nom = np.array([-0.5 * self.scale[0], 0.0])
+                u_nom = np.array([-v, 0.0])
             else:
                 phi_max = self.params.limits.phi_max or math.pi / 3
                 phi_goal = 0.8 * phi_max * self.backoff_turn
-                u_nom = np.array([0.5 * self.scale[0], 3.0 * (phi_goal - float(q[3]))])
+                u_nom = np.array([v, 3.0 * (phi_goal - float(q[3]))])
         a, b, h, owner = barrier_constraints(q, self.params, others, others_params, s.margin,
                                              s.gamma, partner=partner)
         box_a, box_b = box_rows(self.bounded)
@@ -347,8 +357,7 @@ class Avoider:
             self.blocked_for = max(0.0, self.blocked_for - self.period)  # forgets slowly
         if self.blocked_for >= s.stuck_time and blocker is not None:
             self.blocked_for = 0.0
-            self.backoff_left = 2 * s.backoff_time
-            self.backoff_turn = self._away(q, others[blocker])
+            self._arm(q, others[blocker])
         return Filtered(u=u, active=active, blocker=blocker,
                         clearance=float(h.min()) if len(h) else float("inf"),
                         backing_off=backing)

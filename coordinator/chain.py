@@ -45,6 +45,12 @@ from artpark_protocol.messages import (
 )
 from coordinator.assembly import slot_poses, staging_poses
 
+RESTAGE_AFTER = 30.0
+"""[s] of sim time without :data:`RESTAGE_PROGRESS` of headway after which a docking follower
+is sent back to its staging pose."""
+RESTAGE_PROGRESS = 0.05
+"""[m] headway toward the docking target that counts as progress."""
+
 
 @dataclass
 class Action:
@@ -88,7 +94,11 @@ class ChainBuilder:
         """followers sent to their staging pose (parallel assembly)"""
         self.slots: dict[str, list[float]] = {}
         """each follower's slot pose (its P when docked in the final chain, world)"""
-        self.staging = self._staging_poses() if self.parallel else {}
+        self.staging = self._staging_poses()
+        self.restaged: set[str] = set()
+        """followers sent back to their staging pose: they dock again only from there"""
+        self.approach: dict[str, tuple[float, float]] = {}
+        """docking followers: (least distance to the docking target so far [m], when [s])"""
 
     # -------------------------------------------------------------------------------------
 
@@ -117,6 +127,35 @@ class ChainBuilder:
 
     def stationary(self, module: str) -> bool:
         return module == self.head or module in self.confirmed
+
+    def _watch_approach(self, f: str, lead: str, t: float) -> list[Action]:
+        """A docking follower that has not come 5 cm closer to its target in
+        :data:`RESTAGE_AFTER` s (stuck behind others, or on the wrong side of its leader) is
+        sent back to its staging pose, to dock again from there."""
+        s, ls = self.last.get(f), self.last.get(lead)
+        if s is None or ls is None or f not in self.staging:
+            return []
+        target = docking_target(np.asarray(ls.q), self.config.robot_for(lead),
+                                self.config.robot_for(f))
+        d = math.hypot(s.q[0] - target[0], s.q[1] - target[1])
+        best, since = self.approach.get(f, (math.inf, t))
+        if d < best - RESTAGE_PROGRESS:
+            self.approach[f] = (d, t)
+            return []
+        self.approach.setdefault(f, (best, since))
+        if t - since < RESTAGE_AFTER:
+            return []
+        self.approach.pop(f)
+        self.assigned.discard(f)
+        self.staged.add(f)
+        self.restaged.add(f)
+        pose = self.staging[f]
+        return [Action("assign", module=f, task="stage", leader=lead, pose=pose,
+                       rank=self.rank[f]),
+                Action("event", event="assigned",
+                       text=f"{f} made no headway for {RESTAGE_AFTER:g} s: back to its staging "
+                            f"pose ({pose[0]:.2f}, {pose[1]:.2f})",
+                       data={"follower": f, "leader": lead, "task": "stage", "pose": pose})]
 
     def waiting(self, module: str) -> bool:
         """``module`` reported standing at its staging pose (its last state)."""
@@ -182,6 +221,8 @@ class ChainBuilder:
             if (f in self.assigned and f not in self.confirmed and f not in self.rejected
                     and f in states):
                 actions.extend(self._check_dock(f, lead, t, states))
+                if f not in self.confirmed:
+                    actions.extend(self._watch_approach(f, lead, t))
         for f in self.order[1:]:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone or lead in self.gone:
@@ -197,8 +238,10 @@ class ChainBuilder:
                                       data={"follower": f, "leader": lead, "task": "stage",
                                             "pose": pose}))
             elif self.stationary(lead) and (f not in self.staged or self.waiting(f)
-                                            or self.behind_slot(f)):
+                                            or (f not in self.restaged
+                                                and self.behind_slot(f))):
                 self.assigned.add(f)
+                self.restaged.discard(f)
                 actions.append(Action("assign", module=f, task="dock", leader=lead,
                                       rank=self.rank[f]))
                 actions.append(Action("event", event="assigned", text=f"{f} docks to {lead}",

@@ -290,3 +290,33 @@ def test_states_of_other_steps_wait_or_are_ignored_or_dropped():
     gate.take(5, far, got, previous)  # early, judged when its step comes
     dropped = gate.begin(6, got, previous)
     assert [(s.module, e.kind) for s, e in dropped] == [("m1", "implausible_motion")]
+
+
+def test_a_docking_follower_without_headway_is_sent_back_to_its_staging_pose():
+    from coordinator.chain import RESTAGE_AFTER
+
+    c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}],
+               assembly={"strategy": "parallel"})
+    b = ChainBuilder(c, ["m1", "m2"])
+    q = q0s(c)
+    assert assigns(b.step(0, 0.0, {m: state(m, q[m]) for m in q})) == [
+        ("m1", "hold", None), ("m2", "dock", "m1")]
+    stuck = {"m1": state("m1", q["m1"], step=1), "m2": state("m2", q["m2"], "docking", step=1)}
+    period = c.sim.control_period
+    k, out = 1, []
+    while not out:
+        out = [a for a in b.step(k, k * period, stuck) if a.kind == "assign"]
+        k += 1
+    # first seen stuck at step 1: sent back RESTAGE_AFTER later (to the step)
+    assert (k - 2) * period == pytest.approx(RESTAGE_AFTER, abs=period)
+    assert assigns(out) == [("m2", "stage", "m1")]
+    pose = next(a.pose for a in out if a.kind == "assign")
+    assert pose == b.staging["m2"]
+    # progress resets the clock: a follower that keeps closing in is left alone
+    b2 = ChainBuilder(c, ["m1", "m2"])
+    b2.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    for k in range(1, int(2 * RESTAGE_AFTER / period)):
+        x = -1.0 + 0.6 * k * period / (2 * RESTAGE_AFTER)
+        moving = {"m1": state("m1", q["m1"], step=k),
+                  "m2": state("m2", np.array([x, 0.0, 0.0, 0.0]), "docking", step=k)}
+        assert assigns(b2.step(k, k * period, moving)) == []
