@@ -7,7 +7,8 @@ reports ``docked`` and the truth agrees: its P at the leader's docking target fr
 follower's tolerance (position and heading, DESIGN §4). The chain is complete when every link
 is confirmed. With ``assembly.strategy: parallel`` every follower is first sent to its staging
 pose near its slot at once (:func:`coordinator.assembly.staging_poses`) — but the head's own
-follower, whose leader stands from the start, docks at once — and sent to dock when its
+follower, whose leader stands from the start, docks at once if it starts behind its slot
+(:meth:`ChainBuilder.behind_line`) — and sent to dock when its
 leader stands and it waits at its staging pose (phase ``waiting``) or is already in the band
 behind its slot heading along it (:meth:`ChainBuilder.behind_slot`): the approach then starts
 behind the slot, clear of the others' corridors. A module that leaves, stalls or is
@@ -45,7 +46,7 @@ from artpark_protocol.messages import (
 )
 from coordinator.assembly import slot_poses, staging_poses
 
-RESTAGE_AFTER = 30.0
+RESTAGE_AFTER = 20.0
 """[s] of sim time without :data:`RESTAGE_PROGRESS` of headway after which a docking follower
 is sent back to its staging pose."""
 RESTAGE_PROGRESS = 0.05
@@ -162,6 +163,16 @@ class ChainBuilder:
         s = self.last.get(module)
         return s is not None and s.phase == "waiting"
 
+    def behind_line(self, module: str) -> bool:
+        """``module`` stands behind its slot (anywhere across): a follower whose leader already
+        stands may dock from there at once; one in front of its slot would have to drive round
+        its leader, so it stages first."""
+        s, slot = self.last.get(module), self.slots.get(module)
+        if s is None or slot is None:
+            return False
+        along = math.cos(slot[2]) * (s.q[0] - slot[0]) + math.sin(slot[2]) * (s.q[1] - slot[1])
+        return along <= -0.3
+
     def behind_slot(self, module: str) -> bool:
         """``module`` (staging) is already where its approach may start: in the band behind its
         slot that holds its staging pose, heading within 60° of the slot's heading."""
@@ -227,7 +238,8 @@ class ChainBuilder:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone or lead in self.gone:
                 continue
-            if self.parallel and f not in self.staged and not self.stationary(lead):
+            if self.parallel and f not in self.staged and not (self.stationary(lead)
+                                                               and self.behind_line(f)):
                 self.staged.add(f)
                 pose = self.staging[f]
                 actions.append(Action("assign", module=f, task="stage", leader=lead,
