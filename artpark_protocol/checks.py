@@ -236,14 +236,18 @@ def _number(value: float, bound: float, what: str, msg: Header) -> None:
         raise Rejected(OUT_OF_RANGE, f"{_who(msg)}: {what} {value!r} beyond ±{bound:g}")
 
 
+def _world_pose(f: Sequence[float], what: str, b: Bounds, msg: Header) -> None:
+    """A pose [x, y, heading] in the world: finite, inside the world's bounds."""
+    if not all(math.isfinite(c) for c in f):
+        raise Rejected(NON_FINITE, f"{_who(msg)}: {what} {list(f)} is not finite")
+    if not b.in_world(f[0], f[1]) or abs(f[2]) > ANGLE_BOUND:
+        raise Rejected(OUT_OF_WORLD, f"{_who(msg)}: {what} {list(f)} outside the world")
+
+
 def _telemetry(msg: Telemetry, b: Bounds) -> None:
     tr, rb = msg.truth, msg.robot
     if tr.target_frame is not None:
-        f = tr.target_frame
-        if not all(math.isfinite(c) for c in f):
-            raise Rejected(NON_FINITE, f"{_who(msg)}: target frame {f} is not finite")
-        if not b.in_world(f[0], f[1]) or abs(f[2]) > ANGLE_BOUND:
-            raise Rejected(OUT_OF_WORLD, f"{_who(msg)}: target frame {f} outside the world")
+        _world_pose(tr.target_frame, "target frame", b, msg)
     for name in ("e", "theta1", "theta2", "phi", "heading_error"):
         _number(getattr(tr, name), TELEMETRY_BOUND, f"truth.{name}", msg)
     if rb.controller not in ("", b.controller):
@@ -307,11 +311,7 @@ def _assignment(msg: Assignment, b: Bounds) -> None:
     if (msg.task == "stage") != (msg.pose is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with pose {msg.pose!r}")
     if msg.pose is not None:
-        f = msg.pose
-        if not all(math.isfinite(c) for c in f):
-            raise Rejected(NON_FINITE, f"{_who(msg)}: staging pose {f} is not finite")
-        if not b.in_world(f[0], f[1]) or abs(f[2]) > ANGLE_BOUND:
-            raise Rejected(OUT_OF_WORLD, f"{_who(msg)}: staging pose {f} outside the world")
+        _world_pose(msg.pose, "staging pose", b, msg)
 
 
 def _chain(msg: Chain, b: Bounds) -> None:
