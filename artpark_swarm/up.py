@@ -10,7 +10,8 @@ launch file), ``logs/`` (each child's output), ``run.json`` (every process
 is not a terminal, one line per coordinator event).
 
 When the coordinator ends, the others follow (they exit on its ``done``); whoever is still
-running after a grace period is terminated, then killed. Ctrl-C / SIGTERM: every child gets
+running after a grace period — the recorder gets a longer one: it may still be working through
+its backlog — is terminated, then killed. Ctrl-C / SIGTERM: every child gets
 SIGTERM at once (the recorder closes its recording, so the .rrd keeps its footer), then SIGKILL
 after a deadline — no process is left behind.
 
@@ -45,6 +46,9 @@ from artpark_swarm.supervisor import (
 
 GRACE = 15.0
 """Wall seconds the others get to exit once the coordinator has ended."""
+RECORDER_GRACE = 300.0
+"""... and the recorder, which may still be working through its backlog (measured: 26 s
+behind the run at 16 modules on 2 cores; stopped after 15 s, it lost the last 146 steps)."""
 LISTEN_ATTEMPT = 0.5
 """Wall seconds of one attempt of the launcher to reach the hub (it retries while the
 coordinator runs, up to ``sim.join_timeout``)."""
@@ -117,11 +121,17 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
         finally:
             for li in listener:
                 li.close()
-            if not stop and failed is None:
-                wait_all(children, GRACE)
-            stop_children(children)
-            for ch in children:
-                ch.log.close()
+            try:
+                if not stop and failed is None:
+                    wait_all([ch for ch in children if ch.role != "recorder"], GRACE)
+                    # the recorder works through what it has received (it may lag the run by
+                    # many seconds on a loaded machine) and exits by itself once the bus is
+                    # quiet after 'done': a SIGTERM now would lose the tail of the recording
+                    wait_all([ch for ch in children if ch.role == "recorder"], RECORDER_GRACE)
+            finally:
+                stop_children(children)
+                for ch in children:
+                    ch.log.close()
     wall = time.monotonic() - t0
     interrupted = bool(stop)
     result = result_of(progress.done)
