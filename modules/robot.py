@@ -22,7 +22,9 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    coupling with the leader's rear body is exempt — with the priorities of the chain plan
    (lower slot first).
 
-Idle, holding, waiting and docked modules command v = ω = 0. A new ``dock`` task builds a fresh
+Idle, holding, waiting and docked modules command v = ω = 0 — but a waiting or idle module
+that a module of higher priority presses against makes way (a back-off; a waiting one then
+returns to its staging pose). A new ``dock`` task builds a fresh
 controller and estimator for the new leader's beacons. An assignment the module cannot follow is
 refused (:class:`~artpark_protocol.messages.Rejected`, nothing changes): a leader that is not a
 module of the run or is the module itself, and any task once docked — the coupler is latched, a
@@ -87,8 +89,11 @@ class RobotSide:
         """each module's priority (its slot in the chain plan: lower goes first)"""
 
     def set_order(self, order: list[str]) -> None:
-        """The chain plan (head first), from the coordinator's chain message: the priorities."""
+        """The chain plan (head first), from the coordinator's chain message: the priorities
+        (its own too, until an assignment brings one)."""
         self.ranks = {m: j for j, m in enumerate(order)}
+        if self.assignment is None and self.id in self.ranks:
+            self.avoider.rank = self.ranks[self.id]
 
     @property
     def leader(self) -> str | None:
@@ -175,9 +180,12 @@ class RobotSide:
             u = self._stage(readings, view)
         elif self.phase == "waiting" and self._crowded(readings):
             self.phase = "staging"  # make way, then return to the staging pose
-        if (self.phase in ("docking", "staging") and self.config.avoidance.enabled
-                and not self.engage):  # arrived and stopped: nothing to filter
-            u = self._avoid(u, readings, view)
+        elif self.phase == "idle" and self._crowded(readings):
+            pass  # make way (the back-off below), then stand where that left it
+        moving = self.phase in ("docking", "staging") or (self.phase == "idle"
+                                                          and self.avoider.backoff_left > 0)
+        if moving and self.config.avoidance.enabled and not self.engage:
+            u = self._avoid(u, readings, view)  # (arrived and stopped: nothing to filter)
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
         return u, view

@@ -454,3 +454,21 @@ def test_a_new_leader_brings_what_was_decoded_of_it_as_another_module(cache_of_m
     c.add("m1", payload("m1", 5, x=1.0))
     c.follow("m1")  # the old leader's states stay known
     assert c.others_at_or_before(5)["m3"][0] == 7.0 and c.at_or_before(5)[0] == 1.0
+
+
+def test_an_idle_module_pressed_by_a_higher_priority_one_makes_way():
+    """m3, idle and last in the plan, has m2 (docking, higher priority) right against it: after
+    ``stuck_time`` it backs off (moves); pressed by a lower-priority one it stays put."""
+    c = config(THREE_APART)
+    period = c.sim.control_period
+    for order, expect_move in ((["m1", "m2", "m3"], True), (["m1", "m3", "m2"], False)):
+        robot = RobotSide(c, "m3")
+        robot.set_order(order)
+        me = np.array([0.0, 0.0, 0.0])
+        pusher = np.array([0.19, 0.0, np.pi, 0.0])  # facing m3, covers closer than the margin
+        moved = False
+        for _ in range(int(3 * c.avoidance.stuck_time / period)):
+            u, _ = robot.step(Readings(phi=0.0, position=me, neighbours={"m2": pusher}))
+            moved |= bool(np.any(u != 0))
+        assert robot.phase == "idle"
+        assert moved is expect_move
