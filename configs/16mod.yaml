@@ -23,4 +23,3 @@ modules:
 assembly:
   head: auto
   order: auto
-
