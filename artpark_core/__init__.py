@@ -14,6 +14,10 @@ Modules, each one idea:
 * ``planning.dubins`` — shortest forward paths of bounded curvature
 * ``controllers`` — parking laws by name: ``paper`` (eqs 12–13), ``docking``
 * ``dock`` — the docking check
+* ``arrival`` — the robot side's "arrived": stop and engage the latch, on the estimate
+* ``contact`` — contact between modules' bodies (broad phase, separating axes, depth)
+* ``avoidance`` — the safety filter: barrier functions on covering circles, back-off
+* ``scatter`` — random scatters of start poses
 * ``closed_loop`` — one module parking at a fixed target
 * ``section6`` — the paper's §6 experiment as printed
 * ``montecarlo`` — random starts, batch runs and statistics
