@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import ClassVar
 
 import numpy as np
@@ -67,9 +68,11 @@ def _unit(angle: np.ndarray | float) -> np.ndarray:
     return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
 
 
+@lru_cache(maxsize=64)
 def cover(params: RobotParams) -> tuple[float, float, float]:
     """(a_f, a_r, radius): the covering circles' offsets along the front heading from P and
-    along the rear heading from R [m], and the larger of their radii [m]."""
+    along the rear heading from R [m], and the larger of their radii [m] — computed once per
+    geometry (the filter asks for it several times a step)."""
     front, rear = body_boxes_local(params)
     a_f = float(front[:, 0].mean())
     a_r = float(rear[:, 0].mean())
