@@ -423,7 +423,7 @@ def _resect_many(alpha: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
             ok = _resect_chunk(alpha[start:stop], layout, work.head(stop - start),
                                rows[:, start:stop], q[start:stop])
             if not ok.all():
-                careful.append(start + np.flatnonzero(~ok))
+                careful.append(start + np.flatnonzero(~ok.all(axis=0)))
     poses = rows.T
     if careful:
         idx = np.concatenate(careful)
@@ -449,13 +449,14 @@ class _ChunkLayout:
 
     The phasors are used unnormalised: with t = tan(δ/2), e = (1 + i t)² / n, n = 1 + t², and
     the chunk works with (1 + i t)² = (1 − t²) + 2 i t, which needs no division. w, g and the
-    other per-pose quantities are then N = n_a·n_b times their values above, and linear in
-    eight features — c_a = 1 − t_a², t_a, c_b = 1 − t_b², t_b and the four products of one of
-    (c_a, t_a) with one of (c_b, t_b) (the factors 2 of 2 i t are in the coefficients) — so one
-    (6, 8) matrix product gives them all (:attr:`coef`, rows in :data:`_ROWS`). The common
-    factor N cancels from the position and from Σ (:func:`_resect_chunk`); |w| alone is divided
-    by it. The gate rows f_AB, f_BC, which depend on one phasor only, are multiplied by the other
-    phasor's n = 2 − c written out in the features, so that they too carry the factor N.
+    other per-pose quantities are then N = n_a·n_b times their values above, and linear in the
+    products of one of (1 − t_a², t_a) with one of (1 − t_b², t_b) (the factors 2 of 2 i t are
+    in the coefficients). The gate rows f_AB, f_BC, which depend on one phasor only, are
+    multiplied by the other phasor's n = 1 + t², so that they too carry the factor N. Written
+    out, all of them and N itself are linear in the nine monomials of :data:`_FEATURES`, so one
+    (7, 9) matrix product gives them all (:attr:`coef`, rows in :data:`_ROWS`; derived in the
+    basis of those products, :data:`_PRODUCTS`). The common factor N cancels from the position
+    and from Σ (:func:`_resect_chunk`); |w| alone is divided by it.
     """
 
     __slots__ = ("coef", "sigma0", "limits", "origin")
@@ -463,7 +464,7 @@ class _ChunkLayout:
     def __init__(
         self, coef: np.ndarray, sigma0: float, limits: np.ndarray, origin: np.ndarray
     ) -> None:
-        self.coef = coef  # (6, 8): features → the rows of _ROWS
+        self.coef = coef  # (7, 9): _FEATURES → the rows of _ROWS
         self.sigma0 = sigma0  # Σ/L² at P = B (see _ROWS)
         self.limits = limits  # (3, 1): lower limits of |w|², X_AB, X_BC (see _resect_chunk)
         self.origin = origin  # (2, 1): beacon B
@@ -478,9 +479,9 @@ class _ChunkLayout:
         l2 = (d_ab + d_bc + d_ca) / 3.0  # L² (beacon_spacing)
         # In unit phasors (cos δ, sin δ) and their products u = ca·cb, p = ca·sb, q = sa·cb,
         # r = sa·sb: Re w = x0 p + x2 q + (y2 − y0) r, Im w likewise, g = kre (p + q) + kim (u − r).
-        # The features hold (1 − t², t) for (cos δ, sin δ)·n / (1, 2): products u, p, q, r are
-        # their products times (1, 2, 2, 4) / N. Columns: c_a, t_a, c_b, t_b, c_a c_b, c_a t_b,
-        # t_a c_b, t_a t_b.
+        # (1 − t², t) are (cos δ, sin δ)·n / (1, 2): products u, p, q, r are their products
+        # times (1, 2, 2, 4) / N. Columns (the basis of _PRODUCTS): c_a, t_a, c_b, t_b, c_a c_b,
+        # c_a t_b, t_a c_b, t_a t_b, with c = 1 − t².
         wr = np.array([0, 0, 0, 0, 0, 2 * x0, 2 * x2, 4 * (y2 - y0)])
         wi = np.array([0, 0, 0, 0, 0, -2 * y0, -2 * y2, 4 * (x2 - x0)])
         g = np.array([0, 0, 0, 0, kim, 2 * kre, 2 * kre, -4 * kim])
@@ -490,44 +491,68 @@ class _ChunkLayout:
         m = (d_ab + d_bc + d_ca) * g - 2.0 * (qre * wr - qim * wi)
         # X_AB = (PA · conj PB) e_a = λ f_ab, X_BC = (PB · conj PC) e_b = λ f_bc (both real), with
         # f_ab = kim cb + (kre − |AB|²) sb and f_bc = kim ca + (kre − |BC|²) sa; times N:
-        # N f_ab = (2 − c_a)(kim c_b + 2 (kre − |AB|²) t_b), N f_bc likewise with a, b swapped
+        # N f_ab = (1 + t_a²)(kim c_b + 2 (kre − |AB|²) t_b), N f_bc likewise with a, b swapped,
+        # and 1 + t² = 2 − c
         ab, bc = kre - d_ab, kre - d_bc
         f_ab = np.array([0, 0, 2 * kim, 4 * ab, -kim, -2 * ab, 0, 0])
         f_bc = np.array([2 * kim, 4 * bc, 0, 0, -kim, 0, -2 * bc, 0])
         # rows with μ = −λ: B − P = μ conj w, Σ/L² = sigma0 + μ·row, X = μ·row
-        coef = np.array([wr, -wi, -g, -m / l2, -f_ab, -f_bc], dtype=float)
+        rows = np.array([wr, -wi, -g, -m / l2, -f_ab, -f_bc], dtype=float) @ _PRODUCTS
+        coef = np.vstack([rows, _N_ROW])
         sigma0 = (d_bc * d_ab + d_ab * d_bc) / l2  # c/L² = (|BC|²|PA|² + |AB|²|PC|²)/L² at B
         near = (BEACON_MARGIN**2) * l2
         limits = np.array([[l2 / GAIN_MAX**2], [near], [near]])
         return cls(coef, sigma0, limits, np.array([[bx], [by]]))
 
 
-_ROWS = ("Re w", "−Im w", "−g", "−m/L²", "−f_AB", "−f_BC")
-"""The rows of :attr:`_ChunkLayout.coef` (see :class:`_ChunkLayout`), each times N."""
+_ROWS = ("Re w", "−Im w", "−g", "−m/L²", "−f_AB", "−f_BC", "N")
+"""The rows of :attr:`_ChunkLayout.coef` (see :class:`_ChunkLayout`), each but N times N."""
+
+_FEATURES = ("1", "t_a", "t_b", "t_a²", "t_b²", "t_a t_b", "t_a² t_b", "t_a t_b²", "t_a² t_b²")
+"""The chunk's features (columns of :attr:`_ChunkLayout.coef`): monomials of the half-angle
+tangents t = tan(δ/2) of the pairs A–B (a) and B–C (b)."""
+
+_PRODUCTS = np.array([
+    [1, 0, 0, -1, 0, 0, 0, 0, 0],  # c_a = 1 − t_a²
+    [0, 1, 0, 0, 0, 0, 0, 0, 0],  # t_a
+    [1, 0, 0, 0, -1, 0, 0, 0, 0],  # c_b = 1 − t_b²
+    [0, 0, 1, 0, 0, 0, 0, 0, 0],  # t_b
+    [1, 0, 0, -1, -1, 0, 0, 0, 1],  # c_a c_b
+    [0, 0, 1, 0, 0, 0, -1, 0, 0],  # c_a t_b
+    [0, 1, 0, 0, 0, 0, 0, -1, 0],  # t_a c_b
+    [0, 0, 0, 0, 0, 1, 0, 0, 0],  # t_a t_b
+], dtype=float)
+"""(8, 9): the products in which :meth:`_ChunkLayout.of` derives its rows, in :data:`_FEATURES`."""
+
+_N_ROW = np.array([1, 0, 0, 1, 1, 0, 0, 0, 1], dtype=float)
+"""N = (1 + t_a²)(1 + t_b²) in :data:`_FEATURES`."""
 
 _HALF_DIFF = np.array([[-0.5, 0.5, 0.0], [0.0, -0.5, 0.5]])
 """(2, 3): bearings (β_A, β_B, β_C) → half angles (δ_a/2, δ_b/2) of the pairs A–B, B–C."""
 
 
 class _ChunkWork:
-    """Work rows of :func:`_resect_chunk` for up to c poses: one (16, c) block, views by name.
+    """Work rows of :func:`_resect_chunk` for up to c poses: one (18, c) block, views by name.
 
-    Rows are reused once their first content is dead: the features are not needed after the
-    matrix product, so their rows then hold B − P, the gates, μ and the heading's scratch."""
+    Rows are reused once their first content is dead: the half angles are not needed after the
+    tangents, nor the features after the matrix product, so their rows then hold B − P, the
+    gates, μ, the heading's scratch and Σ. The features' first row, the constant 1, is written
+    here once and never again."""
 
-    __slots__ = ("block", "half", "feat", "lin", "tmp", "gate", "mu", "scratch", "ok")
+    __slots__ = ("block", "half", "feat", "lin", "tmp", "gate", "mu", "psi", "k", "sig", "ok")
 
     def __init__(
         self, c: int, block: np.ndarray | None = None, ok: np.ndarray | None = None
     ) -> None:
-        self.block = blk = np.empty((16, c)) if block is None else block
-        self.half = blk[0:2]  # δ/2, then t², then n = 1 + t²
-        self.feat = blk[2:10]  # the 8 features
-        self.lin = blk[10:16]  # coef @ feat, rows of _ROWS
-        self.tmp = blk[2:4]  # (after the product) |w| parts, then B − P
-        self.gate = blk[4:7]  # |w|², X_AB, X_BC
-        self.mu = blk[7]  # μ = −g/|w|² (of the scaled rows: μ/N)
-        self.scratch = blk[8:10]  # N², then the heading's ψ and k, then Σ/L²
+        self.block = blk = np.empty((18, c)) if block is None else block
+        self.half = blk[0:2]  # δ/2
+        self.feat = blk[2:11]  # the 9 features (_FEATURES)
+        blk[2] = 1.0
+        self.lin = blk[11:18]  # coef @ feat, rows of _ROWS
+        self.tmp = blk[0:2]  # (after the tangents) |w| parts, then B − P
+        self.gate = blk[3:6]  # (after the product) |w|², X_AB, X_BC
+        self.mu = blk[6]  # μ = −g/|w|² (of the scaled rows: μ/N)
+        self.psi, self.k, self.sig = blk[7], blk[8], blk[9]  # heading, its turns; Σ/L²
         self.ok = np.empty((3, c), dtype=bool) if ok is None else ok
 
     def head(self, m: int) -> _ChunkWork:
@@ -540,7 +565,8 @@ class _ChunkWork:
 def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: np.ndarray,
                   q: np.ndarray) -> np.ndarray:
     """Solve bearings alpha (m, 3) into pose rows (3, m) (x, y, ψ) and q (m,) in place;
-    → accepted (m,) bool.
+    → the gates (3, m) bool: a pose is accepted where its column is all true (the caller
+    tests the whole block first: mostly every pose is).
 
     Position: :class:`_ChunkLayout`'s homogeneous ToTal from the half-angle tangents (two tan
     per pose). Heading: ψ = direction of B − P minus β_B, wrapped to (−π, π]; B − P = μ conj(w)
@@ -549,7 +575,7 @@ def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: 
     Quality: L·|w|/√Σ with Σ = |BC|²|PA|² + |CA|²|PB|² + |AB|²|PC|², which is L/g of
     :func:`quality` at P for any pose that reproduces its bearings (g: :func:`position_gain`).
 
-    Accepted (everything else in the row is then final) iff all three hold:
+    Accepted (everything else in the column is then final) iff all three hold:
 
     * |w|² ≥ L²/GAIN_MAX²: well conditioned (:data:`GAIN_MAX`) — not near the circle, not far;
     * X_AB = (A − P)·conj(B − P)·e_a ≥ (BEACON_MARGIN·L)² and likewise X_BC for B, C. Both are
@@ -564,19 +590,16 @@ def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: 
     """
     half, feat, lin, tmp, gate, mu = work.half, work.feat, work.lin, work.tmp, work.gate, work.mu
     np.matmul(_HALF_DIFF, alpha.T, out=half)
-    # features: t = tan(δ/2) (rows a, b), c = 1 − t², then the products of (c_a, t_a), (c_b, t_b)
-    t = feat[1:4:2]
+    # features (_FEATURES): t = tan(δ/2) (rows a, b), t², then the products
+    t, t2 = feat[1:3], feat[3:5]
     np.tan(half, out=t)
-    np.multiply(t, t, out=half)
-    np.subtract(1.0, half, out=feat[0:4:2])
-    np.multiply(feat[0], feat[2:4], out=feat[4:6])
-    np.multiply(feat[1], feat[2:4], out=feat[6:8])
+    np.square(t, out=t2)
+    np.multiply(t[0], t[1], out=feat[5])
+    np.multiply(t2, t[::-1], out=feat[6:8])  # t_a² t_b, t_b² t_a
+    np.square(feat[5], out=feat[8])  # t_a² t_b²
     np.matmul(lay.coef, feat, out=lin)
-    # N² = (n_a n_b)², n = 1 + t²: the scale of |w|² in the rows
-    half += 1.0
-    n2, w2 = work.scratch[0], gate[0]
-    np.multiply(half[0], half[1], out=n2)
-    n2 *= n2
+    n2, w2 = lin[6], gate[0]
+    n2 *= n2  # N², the scale of |w|² in the rows
     # position: B − P = μ conj(w), μ = −g/|w|² (the factor N cancels)
     np.square(lin[0:2], out=tmp)
     np.add(tmp[0], tmp[1], out=w2)
@@ -585,7 +608,7 @@ def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: 
     np.multiply(lin[0:2], mu, out=tmp)
     np.subtract(lay.origin, tmp, out=rows[0:2])
     # heading: atan2(B − P) − β_B, wrapped by ψ − 2π·ceil(ψ/2π − 1/2) into (−π, π]
-    psi, k = work.scratch
+    psi, k = work.psi, work.k
     np.arctan2(tmp[1], tmp[0], out=psi)
     psi -= alpha[:, 1]
     np.multiply(psi, 1.0 / TAU, out=k)
@@ -594,7 +617,7 @@ def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: 
     k *= TAU
     np.subtract(psi, k, out=rows[2])
     # quality: √(|w|² / (Σ/L²)), Σ/L² = sigma0 + μ·row (the factor N cancels)
-    sig = work.scratch[0]
+    sig = work.sig
     np.multiply(mu, lin[3], out=sig)
     sig += lay.sigma0
     np.divide(w2, sig, out=sig)
@@ -603,9 +626,7 @@ def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: 
     np.multiply(lin[4:6], mu, out=gate[1:3])
     ok = work.ok
     np.greater_equal(gate, lay.limits, out=ok)
-    np.logical_and(ok[0], ok[1], out=ok[0])
-    ok[0] &= ok[2]
-    return ok[0]
+    return ok
 
 
 def _resect_one(alpha: Sequence[float], pts: Points) -> tuple[np.ndarray, np.float64]:
