@@ -155,6 +155,35 @@ APPROACH = (0.0, 0.2, 0.4, 0.6)
 straight run of a docking) must be clear."""
 
 
+STAGING_RUN = (0.0, 0.2, 0.4, 0.6, 0.8)
+"""[m] the run into a staging pose: a follower's body there and this far behind it — up to the
+docking controller's pre-dock distance, the point it makes for first — must be clear."""
+STAGING_WIDEN = (1.5, 2.0, 2.5, 3.0)
+"""A staging pose whose run a lost body blocks moves out across the chain's line to this many
+times ``staging.side``: on its own side first, then on the other."""
+STAGING_APART = 0.45
+"""[m] …and only to where it keeps this far (centre to centre) from every other staging pose."""
+
+
+def run_blocked(pose: np.ndarray, robot: RobotParams, runs: Sequence[float],
+                q: Mapping[str, np.ndarray], robots: Mapping[str, RobotParams],
+                obstacles: Sequence[str]) -> bool:
+    """Whether a body of geometry ``robot`` at ``pose`` [x, y, heading] (3,), or that far
+    behind it for each distance of ``runs`` (straight, φ = 0), comes within
+    :data:`BLOCK_MARGIN` of one of the ``obstacles`` (bodies where ``q`` has them), by their
+    covering circles (:func:`artpark_core.avoidance.cover`)."""
+    x, y, h = (float(c) for c in pose[:3])
+    r_own = cover(robot)[2]
+    for back in runs:
+        cs = cover_centres(np.array([x - back * np.cos(h), y - back * np.sin(h), h, 0.0]), robot)
+        for m in obstacles:
+            co = cover_centres(np.asarray(q[m], dtype=float), robots[m])
+            d = np.hypot(*(cs[:, None, :] - co[None, :, :]).reshape(-1, 2).T)
+            if np.any(d < r_own + cover(robots[m])[2] + BLOCK_MARGIN):
+                return True
+    return False
+
+
 def blocked_slot(order: Sequence[str], first: int, q: Mapping[str, np.ndarray],
                  robots: Mapping[str, RobotParams], slot_robot: RobotParams,
                  obstacles: Sequence[str]) -> int | None:
@@ -166,18 +195,44 @@ def blocked_slot(order: Sequence[str], first: int, q: Mapping[str, np.ndarray],
     if len(order) < 2 or not obstacles:
         return None
     slots = slot_poses(q[order[0]], len(order) - 1, robots[order[0]], slot_robot)
-    _, _, r_slot = cover(slot_robot)
     for j in range(max(first, 1), len(order)):
-        x, y, h = slots[j - 1]
-        for back in APPROACH:
-            s = np.array([x - back * np.cos(h), y - back * np.sin(h), h, 0.0])
-            cs = cover_centres(s, slot_robot)  # (2, 2)
-            for m in obstacles:
-                co = cover_centres(np.asarray(q[m], dtype=float), robots[m])
-                d = np.hypot(*(cs[:, None, :] - co[None, :, :]).reshape(-1, 2).T)
-                if np.any(d < r_slot + cover(robots[m])[2] + BLOCK_MARGIN):
-                    return j
+        if run_blocked(slots[j - 1], slot_robot, APPROACH, q, robots, obstacles):
+            return j
     return None
+
+
+def clear_staging(slots: np.ndarray, back: float, side: float, q: Mapping[str, np.ndarray],
+                  robots: Mapping[str, RobotParams], slot_robot: RobotParams,
+                  obstacles: Sequence[str]) -> np.ndarray:
+    """:func:`staging_poses` of ``slots`` (n, 3), each moved out of the way of the
+    ``obstacles`` where one blocks its run in (:data:`STAGING_RUN`): to the first of
+    :data:`STAGING_WIDEN` (own side, then the other) whose run is clear and that keeps
+    :data:`STAGING_APART` from the other staging poses; left where it is when none is.
+
+    A follower drives to its staging pose with the docking controller, which first makes for
+    a point its pre-dock distance behind it: a lost body there is a target it can never reach
+    (it detours past the body, turns back for the point and meets the body again)."""
+    poses = staging_poses(slots, back, side)
+    if not obstacles:
+        return poses
+    for j in range(len(poses)):
+        if not run_blocked(poses[j], slot_robot, STAGING_RUN, q, robots, obstacles):
+            continue
+        others = np.delete(poses[:, :2], j, axis=0)
+        own = 1.0 if j % 2 == 0 else -1.0
+        for sign in (own, -own):
+            for k in STAGING_WIDEN:
+                cand = staging_poses(slots[j:j + 1], back, sign * k * side)[0]
+                if run_blocked(cand, slot_robot, STAGING_RUN, q, robots, obstacles):
+                    continue
+                if len(others) and np.min(np.hypot(*(others - cand[:2]).T)) < STAGING_APART:
+                    continue
+                poses[j] = cand
+                break
+            else:
+                continue
+            break
+    return poses
 
 
 def chain_travel(chain: Sequence[str], q0: Mapping[str, np.ndarray],

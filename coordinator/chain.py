@@ -36,6 +36,7 @@ not end the run.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -58,13 +59,15 @@ from artpark_protocol.messages import (
     RunResult,
     Task,
 )
-from coordinator.assembly import blocked_slot, plan_rest, slot_poses, staging_poses
+from coordinator.assembly import blocked_slot, clear_staging, plan_rest, slot_poses
 
 RESTAGE_AFTER = 20.0
 """[s] of sim time without :data:`RESTAGE_PROGRESS` of headway after which a docking follower
 is sent back to its staging pose."""
 RESTAGE_PROGRESS = 0.05
 """[m] headway toward the docking target that counts as progress."""
+STAGING_MOVED = 0.01
+"""[m] a staging pose that moved farther than this in a new plan is sent again."""
 RELEASE_GAP = 0.05
 """[m] a follower whose leader a re-plan changed may touch its old leader (it was coupling to
 it) until their couplers are this far apart."""
@@ -223,11 +226,12 @@ class ChainBuilder:
         self.head = self.order[0]
         self.leader_of = {f: lead for lead, f in zip(self.order, self.order[1:], strict=False)}
         self.rank = {m: j for j, m in enumerate(self.order)}
-        self.staging = self._staging_poses()
+        old_staging, self.staging = self.staging, self._staging_poses()
         moved = []
         for f, lead in self.leader_of.items():
-            if f in self.confirmed or (old_leader.get(f), old_rank.get(f)) == (lead,
-                                                                              self.rank[f]):
+            if f in self.confirmed or ((old_leader.get(f), old_rank.get(f)) == (lead,
+                                                                               self.rank[f])
+                                       and not self._staging_moved(old_staging, f)):
                 continue
             moved.append(f)
             if f in self.assigned and old_leader.get(f) is not None:
@@ -236,6 +240,14 @@ class ChainBuilder:
                 group.discard(f)
             self.approach.pop(f, None)
         return moved
+
+    def _staging_moved(self, old: Mapping[str, Sequence[float]], f: str) -> bool:
+        """Whether ``f``'s staging pose moved (out of a lost body's way) in a new plan while
+        ``f`` is on its way to the old one."""
+        if (f not in self.staged or f in self.assigned or f not in old or f not in self.staging
+                or self.waiting(f)):
+            return False
+        return math.dist(old[f][:2], self.staging[f][:2]) > STAGING_MOVED
 
     def _where(self) -> dict[str, np.ndarray]:
         """Every module's latest state q (4,) (its start before it sent one)."""
@@ -327,7 +339,9 @@ class ChainBuilder:
         slots = slot_poses(np.asarray(q_head, dtype=float), len(self.order) - 1,
                            self.config.robot_for(head), self.config.robot)
         self.slots = {f: [float(c) for c in p] for f, p in zip(self.order[1:], slots, strict=True)}
-        poses = staging_poses(slots, st.back, st.side)
+        robots = {m: self.config.robot_for(m) for m in self._ids}
+        poses = clear_staging(slots, st.back, st.side, self._where(), robots, self.config.robot,
+                              sorted(self.lost))
         return {f: [float(c) for c in p] for f, p in zip(self.order[1:], poses, strict=True)}
 
     # -------------------------------------------------------------------------------------

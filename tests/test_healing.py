@@ -19,7 +19,16 @@ from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import ModuleState
 from artpark_swarm.supervisor import failed
-from coordinator.assembly import blocked_slot, plan_rest, slot_poses
+from coordinator.assembly import (
+    STAGING_APART,
+    STAGING_RUN,
+    blocked_slot,
+    clear_staging,
+    plan_rest,
+    run_blocked,
+    slot_poses,
+    staging_poses,
+)
 from coordinator.chain import ChainBuilder
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,6 +76,53 @@ def test_a_lost_body_on_a_slot_or_its_approach_blocks_it() -> None:
     q["x"] = np.array([slot[0], slot[1] + 1.0, 0.0, 0.0])  # beside: clear
     assert blocked_slot(["a", "b"], 1, q | {"b": np.zeros(4)}, robots | {"b": p}, p,
                         ["x"]) is None
+
+
+def test_a_staging_pose_whose_run_in_a_lost_body_blocks_moves_out_of_its_way() -> None:
+    p = RobotParams()
+    q = {"a": np.zeros(4)}
+    robots = {"a": p, "x": p}
+    slots = slot_poses(q["a"], 4, p, p)
+    plain = staging_poses(slots, 0.9, 0.45)
+    assert np.array_equal(clear_staging(slots, 0.9, 0.45, q, robots, p, []), plain)
+    for j in range(4):
+        for back in (0.0, 0.4, 0.8):  # on the pose, on the run in, at the pre-dock point
+            x, y, h = plain[j]
+            q["x"] = np.array([x - back * np.cos(h), y - back * np.sin(h), h, 0.0])
+            assert run_blocked(plain[j], p, STAGING_RUN, q, robots, ["x"])
+            got = clear_staging(slots, 0.9, 0.45, q, robots, p, ["x"])
+            for k in range(4):
+                if run_blocked(plain[k], p, STAGING_RUN, q, robots, ["x"]):
+                    assert not run_blocked(got[k], p, STAGING_RUN, q, robots, ["x"]), (j, k)
+                    gaps = np.hypot(*(np.delete(got[:, :2], k, axis=0) - got[k, :2]).T)
+                    assert gaps.min() >= STAGING_APART - 1e-12
+                else:
+                    assert np.array_equal(got[k], plain[k])
+            assert np.array_equal(got[:, 2], plain[:, 2])  # headings kept: docks as before
+    q["x"] = np.array([plain[1, 0] + 1.5, plain[1, 1] - 1.5, 0.0, 0.0])  # out of the way
+    assert np.array_equal(clear_staging(slots, 0.9, 0.45, q, robots, p, ["x"]), plain)
+
+
+def test_a_replan_stages_the_next_follower_clear_of_the_lost_body() -> None:
+    """The chaos trial that did not assemble: c, lost on its way to its staging pose, lay on the
+    point where the follower re-planned into c's place would first make for."""
+    c = config(FIVE)
+    states = {m: state(m, list(c.module(m).q0())) for m in c.module_ids}
+    b = builder_with(states, ["a", "b", "c", "d", "e"])
+    b.step(1, 0.05, states)
+    old = dict(b.staging)
+    x, y, h = old["c"]
+    states["c"] = state("c", [x - 0.8 * np.cos(h), y - 0.8 * np.sin(h), h, 0.0], step=2)
+    b.step(2, 0.1, states)
+    b.lose("c", 0.1, "left")
+    new_follower = b.order[2]
+    robots = {m: c.robot_for(m) for m in c.module_ids}
+    where = {m: np.asarray(s.q, dtype=float) for m, s in states.items()}
+    pose = np.asarray(b.staging[new_follower])
+    assert not run_blocked(pose, c.robot, STAGING_RUN, where, robots, ["c"])
+    assert run_blocked(np.asarray(old["c"]), c.robot, STAGING_RUN, where, robots, ["c"])
+    sent = [a for a in b.step(3, 0.15, states) if a.kind == "assign" and a.module == new_follower]
+    assert sent and sent[0].task == "stage" and np.allclose(sent[0].pose, pose)
 
 
 def builder_with(states: dict[str, ModuleState], order: list[str]) -> ChainBuilder:
