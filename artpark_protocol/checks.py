@@ -312,7 +312,7 @@ def _assignment(msg: Assignment, b: Bounds) -> None:
     _known([msg.to, msg.leader], b, "addressee or leader", msg)
     if msg.leader == msg.to:
         raise Rejected(SELF_REFERENCE, f"{_who(msg)}: {msg.to} to dock to itself")
-    if (msg.task in ("dock", "stage")) != (msg.leader is not None):
+    if (msg.task in ("dock", "stage", "undock")) != (msg.leader is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with leader {msg.leader!r}")
     if (msg.task == "stage") != (msg.pose is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with pose {msg.pose!r}")

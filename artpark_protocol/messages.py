@@ -43,7 +43,7 @@ FloatNaN = Annotated[
 ]
 """A float that may be NaN (or ±inf); encoded as JSON null, decoded from null as NaN."""
 
-Task = Literal["idle", "dock", "hold", "stage"]
+Task = Literal["idle", "dock", "hold", "stage", "undock"]
 """What the coordinator asks of a module: stand still, dock to a leader, hold still (head),
 drive to a staging pose near its slot and wait there until its leader stands (parallel
 assembly)."""

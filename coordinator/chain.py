@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -126,6 +125,9 @@ class ChainBuilder:
         """followers sent back to their staging pose: they dock again only from there"""
         self.approach: dict[str, tuple[float, float]] = {}
         """docking followers: (least distance to the docking target so far [m], when [s])"""
+        self.splitting: dict[str, str] = {}
+        """docked followers sent to undock (→ their leaders), the chain to be planned anew once
+        every one of them stands free (:meth:`_split`)"""
 
     # -------------------------------------------------------------------------------------
 
@@ -259,32 +261,92 @@ class ChainBuilder:
         """Plan ``rest`` behind ``keep`` again (least travel from where they are). When a lost
         body blocks one of the new slots and nothing is docked yet, the whole chain is planned
         anew over the modules alive — every one tried as the head — on slots clear of the
-        lost; when something is docked already, the chain can only grow behind its tail, and
-        the event says the slot is blocked."""
+        lost; when something is docked already, the chain splits (:meth:`_split`) to be
+        planned anew so; when no chain of them is clear, the event says the slot is blocked."""
         a = self.config.assembly
         staging = (a.staging.back, a.staging.side) if self.parallel else None
         robots = {m: self.config.robot_for(m) for m in self._ids}
         where = self._where()
         obstacles = sorted(self.lost)
-        plan = partial(plan_rest, q=where, robots=robots, slot_robot=self.config.robot,
-                       staging=staging)
-        order, _ = plan(keep, rest, first_stands=bool(keep) and self.stationary(keep[-1]))
+        order, _ = plan_rest(keep, rest, where, robots, self.config.robot, staging,
+                             first_stands=bool(keep) and self.stationary(keep[-1]))
         blocked = blocked_slot(order, len(keep), where, robots, self.config.robot, obstacles)
         note = ""
-        if blocked is not None and not self.confirmed:
+        if blocked is not None:
             alive = [m for m in [*keep, *rest] if m not in self.lost]
-            best: tuple[float, list[str]] | None = None
-            for h in alive:
-                cand, cost = plan([h], [m for m in alive if m != h], first_stands=True)
-                if blocked_slot(cand, 1, where, robots, self.config.robot, obstacles) is None \
-                        and (best is None or cost < best[0] - 1e-12):
-                    best = (cost, cand)
-            if best is not None:
-                order, blocked = best[1], None
+            anew = self._plan_anew(alive)
+            if anew is not None and not self.confirmed:
+                order, blocked = anew, None
                 note = "; the old slots are blocked: planned anew"
+            elif anew is not None and not any(f in self.lost or lead in self.lost
+                                              for f, lead in self.links):
+                return self._split(t, cause, module, order[blocked - 1])
         if blocked is not None:
             note = (f"; slot {blocked} (behind {order[blocked - 1]}) is blocked by a lost "
                     f"module")
+        return self._adopt(order, t, cause, module, note)
+
+    def _plan_anew(self, alive: list[str]) -> list[str] | None:
+        """The least-travel chain of the modules ``alive``, every one tried as the head (it
+        stands), whose slots no lost body blocks; None when there is none."""
+        a = self.config.assembly
+        staging = (a.staging.back, a.staging.side) if self.parallel else None
+        robots = {m: self.config.robot_for(m) for m in self._ids}
+        where = self._where()
+        obstacles = sorted(self.lost)
+        best: tuple[float, list[str]] | None = None
+        for h in alive:
+            cand, cost = plan_rest([h], [m for m in alive if m != h], where, robots,
+                                   self.config.robot, staging, first_stands=True)
+            if blocked_slot(cand, 1, where, robots, self.config.robot, obstacles) is None \
+                    and (best is None or cost < best[0] - 1e-12):
+                best = (cost, cand)
+        return None if best is None else best[1]
+
+    def _split(self, t: float, cause: str, module: str, tail: str) -> list[Action]:
+        """The slot behind the docked ``tail`` is blocked by a lost body, and a chain of the
+        modules alive with clear slots exists: every docked follower is sent to undock (the
+        latch opens, it stands free); once all stand free (:meth:`step`), the chain is planned
+        anew over every module alive (:meth:`_plan_anew`)."""
+        self.splitting = {f: lead for f, lead in self.links}
+        self.replans.append(ReplanRecord(sim_time=t, cause=cause, module=module,
+                                         order=self.order))
+        actions = [Action("event", event="replan",
+                          text=f"chain planned again ({cause} {module}): the slot behind {tail} "
+                               f"is blocked by a lost module; the chain splits "
+                               f"({', '.join(self.splitting)} undock) to be planned anew",
+                          data={"cause": cause, "module": module, "order": self.order,
+                                "moved": [], "split": list(self.splitting)})]
+        for f, lead in self.splitting.items():
+            actions.append(Action("assign", module=f, task="undock", leader=lead,
+                                  rank=self.rank[f]))
+        return actions
+
+    def _undocked(self, t: float, states: dict[str, ModuleState]) -> list[Action]:
+        """Splitting: the followers that now stand free leave the chain (their couplers may
+        touch their old leaders' until apart); when the last has, the chain is planned anew."""
+        for f, lead in list(self.splitting.items()):
+            s = states.get(f)
+            if f in self.lost or (s is not None and s.docked_to is None
+                                  and s.phase != "docked"):
+                del self.splitting[f]
+                self.confirmed.pop(f, None)
+                self.released.add((f, lead))
+                for group in (self.assigned, self.staged, self.restaged):
+                    group.discard(f)
+        if self.splitting:
+            return []
+        alive = [m for m in self._ids if m not in self.lost]
+        order = self._plan_anew(alive)
+        if order is None:  # the world changed meanwhile: grow behind the old head again
+            return self._replan([self.head], [m for m in alive if m != self.head], t, "split",
+                                self.head)
+        return self._adopt(order, t, "split", self.head, "; planned anew after the split")
+
+    def _adopt(self, order: list[str], t: float, cause: str, module: str, note: str
+               ) -> list[Action]:
+        """Take ``order`` as the plan: the replan record and event, and a hold task for a new
+        head."""
         old_head = self.head
         moved = self._set_order(order)
         self.replans.append(ReplanRecord(sim_time=t, cause=cause, module=module, order=order))
@@ -371,6 +433,11 @@ class ChainBuilder:
             actions.append(Action("assign", module=self.head, task="hold", rank=0))
             actions.append(Action("event", event="assigned", text=f"{self.head} heads the chain",
                                   data={"module": self.head, "task": "hold"}))
+        if self.splitting:
+            actions.extend(self._undocked(t, states))
+            if self.splitting:
+                actions.extend(self._check_contacts(t))
+                return actions
         for f, lead in self.leader_of.items():
             if (f in self.assigned and f not in self.confirmed and f not in self.rejected
                     and f in states and f not in self.gone):

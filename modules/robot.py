@@ -38,8 +38,9 @@ that a module of higher priority presses against makes way (a back-off; a waitin
 returns to its staging pose). A new ``dock`` task builds a fresh
 controller and estimator for the new leader's beacons. An assignment the module cannot follow is
 refused (:class:`~artpark_protocol.messages.Rejected`, nothing changes): a leader that is not a
-module of the run or is the module itself, and any task once docked — the coupler is latched, a
-docked module stays docked.
+module of the run or is the module itself, and any task once docked — the coupler is latched —
+but ``undock`` from the leader it is docked to: the latch opens and the module stands, idle,
+free to take a new task (the coordinator splits a chain whose next slot a lost body blocks).
 """
 
 from __future__ import annotations
@@ -159,7 +160,7 @@ class RobotSide:
             return Rejected(UNKNOWN_ID, f"{a.task} {a.leader!r}: not a module of the run")
         if a.leader == self.id:
             return Rejected(SELF_REFERENCE, f"{a.task} {a.leader!r}: itself")
-        if self.docked_to is not None:
+        if self.docked_to is not None and not (a.task == "undock" and a.leader == self.docked_to):
             return Rejected(CONTRADICTORY, f"{a.task} {a.leader or ''}".strip()
                             + f" while docked to {self.docked_to}: ignored")
         return None
@@ -201,6 +202,12 @@ class RobotSide:
             self.estimator = None
             self.staging = np.asarray(a.pose, dtype=float)
             self.phase = "staging"
+        elif a.task == "undock":  # the latch opens: free, standing where it is
+            events = [Event(swarm=self.config.swarm, module=self.id, step=a.step,
+                            sim_time=a.sim_time, kind="undocked", text=f"undocked from {a.leader}",
+                            data={"task": a.task, "leader": a.leader})]
+            self.controller = self.arrival = self.estimator = None
+            self.docked_to, self.phase, self.staging = None, "idle", None
         elif a.task == "hold":
             self.phase = "holding"
         elif a.task == "idle":

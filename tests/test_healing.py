@@ -158,6 +158,41 @@ def test_a_module_lost_while_docked_stays_as_a_passive_link() -> None:
     assert b.stationary("b")  # c may still dock to it
 
 
+def test_a_lost_body_behind_the_docked_tail_splits_the_chain_to_plan_it_anew() -> None:
+    """The chaos trials that could not assemble: c died on its final approach, its body on the
+    slot behind b, which was docked already. The chain splits and is planned anew."""
+    c = config(FIVE)
+    robots = {m: c.robot_for(m) for m in c.module_ids}
+    states = {m: state(m, list(c.module(m).q0())) for m in c.module_ids}
+    b = builder_with(states, ["a", "b", "c", "d", "e"])
+    from artpark_protocol.messages import DockRecord
+    slots = slot_poses(np.asarray(states["a"].q), 2, c.robot, c.robot)
+    states["b"] = state("b", [*slots[0], 0.0], step=2, phase="docked", docked_to="a")
+    x, y, h = slots[1]
+    states["c"] = state("c", [x - 0.3 * np.cos(h), y - 0.3 * np.sin(h), h, 0.0], step=2,
+                        phase="docking", leader="b")
+    b.step(2, 0.1, states)
+    b.confirmed["b"] = DockRecord(follower="b", leader="a", sim_time=0.1, position_error=0.0,
+                                  heading_error_deg=0.0)
+    actions = b.lose("c", 0.1, "left")
+    undock = [a for a in actions if a.kind == "assign"]
+    assert [(a.module, a.task, a.leader) for a in undock] == [("b", "undock", "a")]
+    assert b.splitting == {"b": "a"} and "b" in b.confirmed
+    # still docked at the next step: nothing else is assigned meanwhile
+    states["b"] = states["b"].model_copy(update={"step": 3})
+    assert not [a for a in b.step(3, 0.15, {"b": states["b"]}) if a.kind == "assign"]
+    states["b"] = state("b", [*slots[0], 0.0], step=4, phase="idle")
+    actions = b.step(4, 0.2, {m: s for m, s in states.items() if m != "c"})
+    assert b.splitting == {} and "b" not in b.confirmed and ("b", "a") in b.released
+    assert b.replans[-1].cause == "split" and sorted(b.order) == ["a", "b", "d", "e"]
+    where = {m: np.asarray(s.q, dtype=float) for m, s in states.items()}
+    assert blocked_slot(b.order, 1, where, robots, c.robot, ["c"]) is None
+    tasks = {a.module: a.task for a in actions if a.kind == "assign"}
+    assert tasks.pop(b.head) == "hold"
+    assert set(tasks) == set(b.order[1:]) and set(tasks.values()) <= {"stage", "dock"}
+    assert ("b", "a") in b.allowed_pairs()  # still touching: exempt until apart
+
+
 def test_a_module_back_in_time_keeps_its_place_one_back_later_is_planned_in() -> None:
     c = config(FIVE)
     states = {m: state(m, list(c.module(m).q0())) for m in c.module_ids}

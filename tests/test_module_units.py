@@ -392,6 +392,23 @@ def test_a_docked_module_stays_docked_whatever_it_is_told():
         assert robot.controller is None and robot.tracking is None
 
 
+def test_a_docked_module_undocks_from_its_own_leader_only_and_then_takes_tasks():
+    c = config([*TWO, {"id": "m3", "x": -2.0, "y": 0}])
+    robot = RobotSide(c, "m2")
+    dock_m2(robot)
+    robot.step(Readings(phi=0.0, latched=True))
+    with pytest.raises(Rejected) as info:
+        robot.assign(assignment("m2", "undock", "m3", step=9))
+    assert info.value.kind == checks.CONTRADICTORY and robot.docked_to == "m1"
+    (event,) = robot.assign(assignment("m2", "undock", "m1", step=10))
+    assert event.kind == "undocked" and event.data["leader"] == "m1"
+    assert (robot.phase, robot.docked_to, robot.leader) == ("idle", None, None)
+    u, _ = robot.step(Readings(phi=0.0))
+    assert not np.any(u)  # it stands where the latch opened
+    robot.assign(assignment("m2", "dock", "m3", step=11))
+    assert robot.phase == "docking" and robot.tracking == "m3"
+
+
 # ---------------------------------------------------------------------------------------------
 # the other modules' states
 
