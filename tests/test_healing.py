@@ -18,6 +18,7 @@ from test_chaos import free_chaos_port, processes_of  # tests/ is on pytest's pa
 from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import ModuleState
+from artpark_swarm.chaos import draw_kills
 from artpark_swarm.supervisor import failed
 from coordinator.assembly import (
     STAGING_APART,
@@ -233,18 +234,20 @@ def test_what_counts_as_a_failure_worth_a_restart(role: str, code: int | None,
 # one real trial of each kind
 
 
-def chaos(tmp_path: Path, *args: str, realtime: float = 0.0) -> dict:
-    data = yaml.safe_load((ROOT / "configs" / "3mod.yaml").read_text())
+def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str = "3mod.yaml",
+          seed: int = 2) -> dict:
+    data = yaml.safe_load((ROOT / "configs" / config).read_text())
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
     data["swarm"] = f"heal{os.getpid()}"
     if realtime:
         data["sim"]["realtime"] = realtime
-    cfg = tmp_path / "3mod.yaml"
+    cfg = tmp_path / config
     cfg.write_text(yaml.safe_dump(data))
     out = tmp_path / "out"
     try:
         r = subprocess.run([sys.executable, "-m", "artpark_swarm.cli", "chaos", str(cfg),
-                            "--trials", "1", "--seed", "2", "--json", "--out", str(out), *args],
+                            "--trials", "1", "--seed", str(seed), "--json", "--out", str(out),
+                            *args],
                            capture_output=True, text=True, timeout=240, cwd=ROOT,
                            stdin=subprocess.DEVNULL)
         assert r.returncode in (0, 1), (r.returncode, r.stderr[-2000:])
@@ -289,6 +292,26 @@ def test_a_module_lost_for_good_is_listed_and_planned_around(tmp_path: Path) -> 
     if s["assembled"]:  # the reduced chain: every module still alive in it
         assert sorted(s["chain"]) == sorted({"m1", "m2", "m3"} - {kill["target"]}) or (
             kill["target"] in s["chain"])  # a module lost while docked stays a passive link
+
+
+def test_a_body_dead_behind_the_docked_tail_splits_the_chain_and_the_rest_assemble(
+        tmp_path: Path) -> None:
+    """configs/5mod.yaml with m3 killed for good on its final approach behind the docked m2
+    (one of the chaos bench's trials): its body blocks the one slot the chain can grow at."""
+    seed = next(s for s in range(1000)  # the first chaos seed whose one kill picks m3 of five
+                if int(draw_kills(s, 1, 1, 0.0, 1.0, ["module"])[0].pick * 5) == 2)
+    report = chaos(tmp_path, "--kill", "module", "--restart", "never", "--window",
+                   "22.85s,22.95s", config="5mod.yaml", seed=seed)
+    (trial,) = report["trials"]
+    (kill,) = trial["kills"]
+    assert kill["killed"] and kill["target"] == "m3", (kill, trial["reason"])
+    s = summary_of(trial)
+    causes = [r["cause"] for r in s["replans"]]
+    assert causes == ["left", "split"], s["replans"]
+    assert s["assembled"] and s["lost"] == ["m3"] and sorted(s["chain"]) == ["m1", "m2", "m4",
+                                                                            "m5"]
+    assert s["collisions"] == [] and s["clean"]
+    assert s["chain"] == s["replans"][-1]["order"]
 
 
 def test_a_killed_coordinator_is_restarted_and_takes_the_run_over(tmp_path: Path) -> None:
