@@ -60,6 +60,7 @@ from artpark_protocol.messages import (
     Event,
     Header,
     ModuleState,
+    Progress,
     Rejected,
     Resume,
     RunResult,
@@ -174,7 +175,7 @@ def check(msg: Header, b: Bounds) -> None:
         _chain(msg, b)
     elif isinstance(msg, Resume | Status):
         _resume(msg, b)
-    elif not isinstance(msg, Tick):
+    elif not isinstance(msg, Tick | Progress):
         raise Rejected(INCONSISTENT, f"no rules for a {type(msg).__name__}")
 
 
@@ -202,7 +203,7 @@ def _header(msg: Header, b: Bounds) -> None:
     if abs(msg.sim_time - expected) > TIME_TOLERANCE * max(1.0, expected):
         raise Rejected(SIM_TIME, f"{_who(msg)}: sim_time {msg.sim_time!r} is not step x "
                                  f"{b.period} = {expected!r}")
-    if msg.module != COORDINATOR:
+    if msg.module not in (COORDINATOR, RECORDER):
         _known([msg.module], b, "sender", msg)
 
 

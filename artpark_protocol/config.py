@@ -399,6 +399,11 @@ class SupervisionSettings(_Strict):
     hub_timeout: float = Field(
         30.0, gt=0, le=MAX_WAIT,
         description="wall seconds the members wait for a lost coordinator to come back")
+    recorder_lag: int = Field(
+        20, ge=1, le=100_000,
+        description="steps the recorder may fall behind the clock before the coordinator "
+                    "holds the next Tick for it (for up to rejoin_timeout): a killed recorder "
+                    "loses at most this many steps and what it took since its last flush")
 
 
 class SwarmConfig(_Strict):

@@ -17,6 +17,9 @@ key                                     topic                       sender
 ``module/<id>/status``                  :data:`STATUS`              module <id> (queryable:
                                                                     its state for a resuming
                                                                     coordinator)
+``recorder/progress``                   :data:`PROGRESS`            recorder (how far it has
+                                                                    recorded: the coordinator
+                                                                    holds the clock for it)
 ``alive/<member>``                      :data:`ALIVE`               the member (liveliness token)
 ======================================  ==========================  ==========================
 """
@@ -25,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from artpark_protocol.ids import COORDINATOR, PREFIX, RESERVED, check_id, is_id
+from artpark_protocol.ids import COORDINATOR, PREFIX, RECORDER, RESERVED, check_id, is_id
 
 CLOCK = "clock"
 STATE = "state"
@@ -36,6 +39,7 @@ ASSIGN = "assign"
 CHAIN = "chain"
 RESUME = "resume"
 STATUS = "status"
+PROGRESS = "progress"
 ALIVE = "alive"
 
 _MODULE_TOPICS = {"state": STATE, "telemetry": TELEMETRY, "event": MODULE_EVENT,
@@ -68,7 +72,9 @@ class Key:
     @property
     def sender(self) -> str:
         """Who may publish on this key: the named module for its own keys and its token, the
-        coordinator for everything else."""
+        recorder for its progress, the coordinator for everything else."""
+        if self.topic == PROGRESS:
+            return RECORDER
         if self.topic in (STATE, TELEMETRY, MODULE_EVENT, STATUS, ALIVE):
             assert self.member is not None
             return self.member
@@ -94,6 +100,8 @@ def parse_key(key: str) -> Key:
         return Key(swarm, ASSIGN, rest[2])
     if len(rest) == 3 and rest[:2] == ["coordinator", "resume"] and _is_module(rest[2]):
         return Key(swarm, RESUME, rest[2])
+    if rest == ["recorder", "progress"]:
+        return Key(swarm, PROGRESS)
     if len(rest) == 2 and rest[0] == "alive" and is_id(rest[1]):
         return Key(swarm, ALIVE, rest[1])
     raise ValueError(f"unknown key {key!r}")
@@ -117,6 +125,8 @@ class KeySpace:
         self.alive_all = f"{self.root}/alive/*"
         self.resume_all = f"{self.root}/coordinator/resume/*"
         """The coordinator's queryable of every module's last state."""
+        self.progress = f"{self.root}/recorder/progress"
+        """How far the recorder has recorded."""
 
     def state(self, module: str) -> str:
         return f"{self.root}/module/{_module(module)}/state"

@@ -162,6 +162,13 @@ class Tick(Header):
     """Coordinator → all: start step ``step`` at ``sim_time``."""
 
 
+class Progress(Header):
+    """Recorder → coordinator, at every tick it takes: ``step`` is that tick's — every
+    message of the steps before it is in the recording (handed to Rerun, on disk with the
+    next flush). The coordinator holds the clock while the recorder lags too far behind
+    (``supervision.recorder_lag``), so a killed recorder loses a bounded span."""
+
+
 class ModuleState(Header):
     """Module → all, once per step: its truth and what it is doing.
 
@@ -295,6 +302,7 @@ MODEL_OF_TOPIC: dict[str, type[Header]] = {
     keys.CHAIN: Chain,
     keys.RESUME: Resume,
     keys.STATUS: Status,
+    keys.PROGRESS: Progress,
 }
 """The payload model of each topic that carries one (liveliness tokens carry none)."""
 

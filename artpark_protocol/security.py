@@ -17,7 +17,7 @@ module ``X``    ``module/X/**`` / ``alive/X``               ``clock``, ``coordin
                                                             ``alive/coordinator``
                 query ``coordinator/resume/X``;             queries on ``module/X/status``
                 serve ``module/X/status``
-``recorder``    nothing / ``alive/recorder``                the whole swarm
+``recorder``    ``recorder/progress`` / ``alive/recorder``  the whole swarm
 ``launcher``    nothing / ``alive/launcher``                the whole swarm
 coordinator     the hub itself: ``clock``, ``coordinator/**``, ``alive/coordinator``
 ==============  =========================================  =================================
@@ -113,6 +113,7 @@ def acl_config(keys: KeySpace, modules: list[str]) -> dict[str, Any]:
         _rule("read-module", module_reads, READ_MESSAGES, "ingress"),
         _rule("deliver-module", module_reads, DELIVER_MESSAGES, "egress"),
         _rule("token-recorder", [keys.alive(RECORDER)], ["liveliness_token"], "ingress"),
+        _rule("progress-recorder", [keys.progress], ["put"], "ingress"),
         _rule("token-launcher", [keys.alive(LAUNCHER)], ["liveliness_token"], "ingress"),
         _rule("interest", [keys.all], INTEREST_MESSAGES, "egress"),
     ]
@@ -121,7 +122,7 @@ def acl_config(keys: KeySpace, modules: list[str]) -> dict[str, Any]:
                 {"id": "launcher", "usernames": [LAUNCHER]},
                 {"id": "everyone", "usernames": [RECORDER, LAUNCHER, *modules]}]
     policies = [{"rules": ["read-all", "deliver-all"], "subjects": ["observers"]},
-                {"rules": ["token-recorder"], "subjects": ["recorder"]},
+                {"rules": ["token-recorder", "progress-recorder"], "subjects": ["recorder"]},
                 {"rules": ["token-launcher"], "subjects": ["launcher"]},
                 {"rules": ["interest"], "subjects": ["everyone"]}]
     for m in modules:

@@ -59,6 +59,9 @@ class Hub:
                                                         congestion_control=block)
                            for m in config.module_ids}
         self.resume_q = session.declare_queryable(self.keys.resume_all, fifo(256))
+        self.progress = session.declare_subscriber(self.keys.progress, fifo(256))
+        self.recorded = -1
+        """the last step the recorder said it has taken (:meth:`recorder_progress`)"""
         self.session = session
         self.sent: dict[str, Assignment] = {}
         """the last assignment sent to each module"""
@@ -164,6 +167,19 @@ class Hub:
                 self.gate.take(k, msg, got, previous)
             except ValueError as exc:
                 self.drops.reject(key, exc)
+
+    def recorder_progress(self) -> int:
+        """Drain the recorder's progress messages → the last step it has taken (-1: none
+        heard yet)."""
+        while (s := self.progress.try_recv()) is not None:
+            key = str(s.key_expr)
+            try:
+                msg = checked(key, s.payload.to_bytes(), self.bounds)
+            except ValueError as exc:
+                self.drops.reject(key, exc)
+                continue
+            self.recorded = max(self.recorded, msg.step)
+        return self.recorded
 
     def close(self) -> None:
         self.resume_q.undeclare()

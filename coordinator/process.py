@@ -68,6 +68,8 @@ class Coordinator:
         self.joining: set[str] = set()
         """modules back, stepped from the next step on"""
         self.recorder_given_up = False
+        self.recorder_slow = False
+        """the recorder did not catch up within rejoin_timeout: the clock no longer waits"""
         self.prefill: dict[str, ModuleState] = {}
         """a resuming coordinator's first step: the states of that step the modules had made
         already (their status), which they do not send again"""
@@ -143,6 +145,7 @@ class Coordinator:
                 self.joining.add(m)
                 self.publish(k, builder, builder.rejoin(m, t))
             elif m == RECORDER:
+                self.hub.recorded = k  # a new recorder starts from here
                 self.hub.event(k, "joined", f"{m} joined again", {"module": m})
             else:
                 self.hub.event(k, "joined", f"{m} joined late; ignored", {"module": m})
@@ -174,6 +177,30 @@ class Coordinator:
             self.hub.serve_resume(k, builder.last, builder.order)
             self.handle_membership(k, t, builder, live)
             time.sleep(0.01)
+
+    def wait_for_recorder(self, k: int, t: float, builder: ChainBuilder, live: set[str]
+                          ) -> None:
+        """Hold Tick ``k`` while the recorder is more than ``supervision.recorder_lag`` steps
+        behind (its :class:`~artpark_protocol.messages.Progress`), for up to
+        ``supervision.rejoin_timeout`` wall seconds: what a killed recorder had not written yet
+        is then bounded. A recorder that does not catch up in that time is let be (once)."""
+        sup = self.config.supervision
+        if (k - self.hub.recorder_progress() <= sup.recorder_lag
+                or RECORDER not in self.hub.members or self.recorder_slow):
+            return
+        deadline = time.monotonic() + sup.rejoin_timeout
+        while not self.stop and RECORDER in self.hub.members and (
+                k - self.hub.recorder_progress() > sup.recorder_lag):
+            if time.monotonic() > deadline:
+                self.recorder_slow = True
+                self.hub.event(k, "fault", f"the recorder stayed more than {sup.recorder_lag} "
+                                           f"steps behind for {sup.rejoin_timeout:g} s; the "
+                                           "clock no longer waits for it",
+                               {"module": RECORDER, "kind": "slow"})
+                return
+            self.hub.serve_resume(k, builder.last, builder.order)
+            self.handle_membership(k, t, builder, live)
+            time.sleep(0.001)
 
     def take_over(self) -> tuple[ChainBuilder, int, float] | None:
         """A resuming coordinator rebuilds the run from what the swarm knows: membership from
@@ -254,6 +281,7 @@ class Coordinator:
                 return b.result(0, 0.0, "interrupted" if self.stop else "join_timeout",
                                 error=what), 130 if self.stop else 1
             builder, k, gap = taken
+            self.hub.recorded = k  # the recorder's progress is heard again from here
             builder.resumes.append(ResumeRecord(last_step=k, step=k, gap=gap))
             self.log.info("resumed the run at step %d after %.1f s without a coordinator; "
                           "chain plan: %s", k, gap, " <- ".join(builder.order))
@@ -290,6 +318,7 @@ class Coordinator:
         while True:
             t = k * period
             self.hold_for_recorder(k, t, builder, live)
+            self.wait_for_recorder(k, t, builder, live)
             live |= self.joining
             self.joining.clear()
             if sim.realtime > 0:

@@ -15,7 +15,10 @@ Healing (the run goes on when a process is lost and ``up`` starts it again):
 * **A SIGKILL loses little.** Every :data:`FLUSH_EVERY` wall seconds the queued scalars go out
   and Rerun's batcher is flushed, and the trajectory table is rewritten now and then
   (:data:`TABLE_EVERY`); a file left without its footer is made whole by
-  ``artpark_swarm.recordings.repair``.
+  ``artpark_swarm.recordings.repair``. At every tick it takes it says so on
+  ``recorder/progress``, and the coordinator holds the clock while the recorder is more than
+  ``supervision.recorder_lag`` steps behind: a killed recorder loses at most that many steps
+  and what it took since its last flush, however loaded the machine.
 * **A resumed recorder** (``resume=True``, in place of a lost one, writing ``recording.N.rrd``
   with the run's recording id) takes the first tick it hears at whatever step, then one step at
   a time, and marks the gap (``events/recorder``: "recorder resumed at step k"). Its trails
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,7 +42,7 @@ from artpark_protocol.checks import Bounds, check_not_ahead, check_tick, checked
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, RECORDER
 from artpark_protocol.keys import KeySpace
-from artpark_protocol.messages import Event, Header, Tick
+from artpark_protocol.messages import Event, Header, Progress, Tick
 from artpark_protocol.runtime import Backoff, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
 from recorder.trajectories import TrajectoryTable, earlier_tables, read_paths, table_for
@@ -128,6 +132,9 @@ def main(config: SwarmConfig, rrd_path: Path, *, spawn: bool = False,
             alive = s.liveliness().declare_subscriber(
                 keys.alive(COORDINATOR), zenoh.handlers.FifoChannel(16), history=True)
             token = s.liveliness().declare_token(keys.alive(RECORDER))
+            pub = s.declare_publisher(keys.progress)
+            rec.progress = lambda step, t: pub.put(Progress(
+                swarm=config.swarm, module=RECORDER, step=step, sim_time=t).model_dump_json())
             log.info("recording swarm %s to %s (recording %s%s)", config.swarm, rrd_path,
                      rlog.recording_id, ", resumed" if resume else "")
             code = rec.run(sub, alive, stop, table)
@@ -158,6 +165,8 @@ class _Recorder:
         self.sim_time = 0.0
         """The sim time of the last step taken."""
         self.coordinator_seen = False
+        self.progress: Callable[[int, float], None] | None = None
+        """Says how far the recording is (step, sim time): set once on the bus."""
         self.lost_at: float | None = None
         self.done_at: float | None = None
 
@@ -211,6 +220,8 @@ class _Recorder:
                                       "(repeats are dropped)", msg.step)
                     return
                 self.sim_time = msg.sim_time
+                if self.progress is not None:  # how far it is: the clock waits for it
+                    self.progress(msg.step, msg.sim_time)
                 if resumed:
                     self.log.warning("recorder resumed at step %d", msg.step)
                     self.rlog.note(msg.step, msg.sim_time, f"recorder resumed at step "

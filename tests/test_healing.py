@@ -5,6 +5,7 @@ loopback, the real recording read back)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -31,6 +32,7 @@ from coordinator.assembly import (
     staging_poses,
 )
 from coordinator.chain import ChainBuilder
+from recorder.process import FLUSH_EVERY
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -235,8 +237,9 @@ def test_what_counts_as_a_failure_worth_a_restart(role: str, code: int | None,
 
 
 def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str = "3mod.yaml",
-          seed: int = 2) -> dict:
+          seed: int = 2, supervision: dict | None = None) -> dict:
     data = yaml.safe_load((ROOT / "configs" / config).read_text())
+    data["supervision"] = {**(data.get("supervision") or {}), **(supervision or {})}
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
     data["swarm"] = f"heal{os.getpid()}"
     if realtime:
@@ -261,6 +264,10 @@ def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str = "3mod
                 os.kill(pid, 9)
             except ProcessLookupError:
                 pass
+
+
+RECORDER_LAG = 5
+"""``supervision.recorder_lag`` of the recorder trial: tighter than the default."""
 
 
 def summary_of(trial: dict) -> dict:
@@ -332,7 +339,8 @@ def test_a_killed_coordinator_is_restarted_and_takes_the_run_over(tmp_path: Path
 
 def test_a_killed_recorder_is_followed_by_one_that_continues_the_recording(
         tmp_path: Path) -> None:
-    report = chaos(tmp_path, "--kill", "recorder", "--restart", "on-failure", "--window", "2s,6s")
+    report = chaos(tmp_path, "--kill", "recorder", "--restart", "on-failure", "--window", "2s,6s",
+                   supervision={"recorder_lag": RECORDER_LAG})
     (trial,) = report["trials"]
     (kill,) = trial["kills"]
     assert kill["killed"], (kill, trial["reason"])
@@ -347,6 +355,11 @@ def test_a_killed_recorder_is_followed_by_one_that_continues_the_recording(
     kill_step = round(kill["sim_time"] / 0.05)
     assert trial["steps_missing_ranges"]
     assert max(b for _, b in trial["steps_missing_ranges"]) <= kill_step + 10
+    # and before the kill no more than the recorder may lag (the clock waits for it) and what
+    # it took in the last flush periods (the run's own pace)
+    pace = trial["steps"] / trial["loop_wall_time"]  # steps per wall second
+    lag = RECORDER_LAG + math.ceil(pace * 2 * FLUSH_EVERY) + 2
+    assert min(a for a, _ in trial["steps_missing_ranges"]) >= kill_step - lag, (lag, trial)
 
 
 def test_without_a_coordinator_the_result_comes_from_the_last_chain_message() -> None:

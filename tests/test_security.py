@@ -16,6 +16,7 @@ from artpark_protocol.messages import (
     Assignment,
     Event,
     ModuleState,
+    Progress,
     Tick,
     encode,
 )
@@ -85,6 +86,7 @@ def test_strangers_cannot_connect_and_a_module_cannot_speak_for_others(tmp_path,
                                        docked_to="m2")),
         (keys.assign("m3"), Assignment(**h, module="coordinator", to="m3", task="idle")),
         (keys.clock, Tick(**{**h, "step": 10**9}, module="coordinator")),
+        (keys.progress, Progress(**{**h, "step": 10**9}, module="recorder")),
         (keys.coordinator_event, Event(**h, module="coordinator", kind="done",
                                        text="forged")),
     ]
@@ -127,11 +129,13 @@ def test_the_acl_gives_each_module_only_its_own_keys():
     tokens = [k for r in policy["rules"] for k in rules[r]["key_exprs"]
               if rules[r]["messages"] == ["liveliness_token"]]
     assert tokens == ["artpark/s/alive/m1"]
-    # the observers publish nothing
+    # the observers publish nothing but the recorder its progress
     for p in acl["policies"]:
         for r in p["rules"]:
-            if p["subjects"] in (["observers"], ["recorder"], ["launcher"]):
-                assert "put" not in rules[r]["messages"] or rules[r]["flows"] == ["egress"]
+            if p["subjects"] in (["observers"], ["recorder"], ["launcher"]) and (
+                    "put" in rules[r]["messages"] and rules[r]["flows"] == ["ingress"]):
+                assert p["subjects"] == ["recorder"], r
+                assert rules[r]["key_exprs"] == ["artpark/s/recorder/progress"]
 
 
 def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
