@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -164,19 +165,12 @@ class Coordinator:
         not written yet."""
         if RECORDER in self.hub.members or self.grace <= 0 or self.recorder_given_up:
             return
-        deadline = time.monotonic() + self.grace
         self.hub.event(k, "left", f"the clock holds for a recorder (up to {self.grace:g} s)",
                        {"module": RECORDER})
-        while not self.stop and RECORDER not in self.hub.members:
-            if time.monotonic() > deadline:
-                self.recorder_given_up = True
-                self.hub.event(k, "fault", f"no recorder came back within {self.grace:g} s; "
-                                           "the run goes on unrecorded",
-                               {"module": RECORDER, "kind": "lost"})
-                return
-            self.hub.serve_resume(k, builder.last, builder.order)
-            self.handle_membership(k, t, builder, live)
-            time.sleep(0.01)
+        self.recorder_given_up = not self._hold_clock(
+            k, t, builder, live, lambda: RECORDER not in self.hub.members, self.grace,
+            f"no recorder came back within {self.grace:g} s; the run goes on unrecorded",
+            "lost", 0.01)
 
     def wait_for_recorder(self, k: int, t: float, builder: ChainBuilder, live: set[str]
                           ) -> None:
@@ -185,22 +179,33 @@ class Coordinator:
         ``supervision.rejoin_timeout`` wall seconds: what a killed recorder had not written yet
         is then bounded. A recorder that does not catch up in that time is let be (once)."""
         sup = self.config.supervision
-        if (k - self.hub.recorder_progress() <= sup.recorder_lag
-                or RECORDER not in self.hub.members or self.recorder_slow):
+
+        def behind() -> bool:
+            return (RECORDER in self.hub.members
+                    and k - self.hub.recorder_progress() > sup.recorder_lag)
+
+        if self.recorder_slow or not behind():
             return
-        deadline = time.monotonic() + sup.rejoin_timeout
-        while not self.stop and RECORDER in self.hub.members and (
-                k - self.hub.recorder_progress() > sup.recorder_lag):
+        self.recorder_slow = not self._hold_clock(
+            k, t, builder, live, behind, sup.rejoin_timeout,
+            f"the recorder stayed more than {sup.recorder_lag} steps behind for "
+            f"{sup.rejoin_timeout:g} s; the clock no longer waits for it", "slow", 0.001)
+
+    def _hold_clock(self, k: int, t: float, builder: ChainBuilder, live: set[str],
+                    waiting: Callable[[], bool], timeout: float, gave_up: str, kind: str,
+                    pause: float) -> bool:
+        """Hold Tick ``k`` while ``waiting()`` — serving resume queries and membership
+        meanwhile, every ``pause`` s — for up to ``timeout`` wall seconds; → False when it gave
+        up (after the recorder fault event ``gave_up``, of ``kind``)."""
+        deadline = time.monotonic() + timeout
+        while not self.stop and waiting():
             if time.monotonic() > deadline:
-                self.recorder_slow = True
-                self.hub.event(k, "fault", f"the recorder stayed more than {sup.recorder_lag} "
-                                           f"steps behind for {sup.rejoin_timeout:g} s; the "
-                                           "clock no longer waits for it",
-                               {"module": RECORDER, "kind": "slow"})
-                return
+                self.hub.event(k, "fault", gave_up, {"module": RECORDER, "kind": kind})
+                return False
             self.hub.serve_resume(k, builder.last, builder.order)
             self.handle_membership(k, t, builder, live)
-            time.sleep(0.001)
+            time.sleep(pause)
+        return True
 
     def take_over(self) -> tuple[ChainBuilder, int, float] | None:
         """A resuming coordinator rebuilds the run from what the swarm knows: membership from
