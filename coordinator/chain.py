@@ -45,6 +45,7 @@ import numpy as np
 from artpark_core.contact import contacts
 from artpark_core.dock import check_dock
 from artpark_core.kinematics import docking_target, front_coupler, rear_coupler
+from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import (
     CollisionRecord,
@@ -263,11 +264,7 @@ class ChainBuilder:
         anew over the modules alive — every one tried as the head — on slots clear of the
         lost; when something is docked already, the chain splits (:meth:`_split`) to be
         planned anew so; when no chain of them is clear, the event says the slot is blocked."""
-        a = self.config.assembly
-        staging = (a.staging.back, a.staging.side) if self.parallel else None
-        robots = {m: self.config.robot_for(m) for m in self._ids}
-        where = self._where()
-        obstacles = sorted(self.lost)
+        staging, robots, where, obstacles = self._plan_inputs()
         order, _ = plan_rest(keep, rest, where, robots, self.config.robot, staging,
                              first_stands=bool(keep) and self.stationary(keep[-1]))
         blocked = blocked_slot(order, len(keep), where, robots, self.config.robot, obstacles)
@@ -286,14 +283,19 @@ class ChainBuilder:
                     f"module")
         return self._adopt(order, t, cause, module, note)
 
-    def _plan_anew(self, alive: list[str]) -> list[str] | None:
-        """The least-travel chain of the modules ``alive``, every one tried as the head (it
-        stands), whose slots no lost body blocks; None when there is none."""
+    def _plan_inputs(self) -> tuple[tuple[float, float] | None, dict[str, RobotParams],
+                                    dict[str, np.ndarray], list[str]]:
+        """What a plan is made from: the staging offsets (back, side) (None: sequential), every
+        module's geometry, where each stands (:meth:`_where`) and the lost bodies."""
         a = self.config.assembly
         staging = (a.staging.back, a.staging.side) if self.parallel else None
         robots = {m: self.config.robot_for(m) for m in self._ids}
-        where = self._where()
-        obstacles = sorted(self.lost)
+        return staging, robots, self._where(), sorted(self.lost)
+
+    def _plan_anew(self, alive: list[str]) -> list[str] | None:
+        """The least-travel chain of the modules ``alive``, every one tried as the head (it
+        stands), whose slots no lost body blocks; None when there is none."""
+        staging, robots, where, obstacles = self._plan_inputs()
         best: tuple[float, list[str]] | None = None
         for h in alive:
             cand, cost = plan_rest([h], [m for m in alive if m != h], where, robots,
