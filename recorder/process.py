@@ -42,7 +42,7 @@ from artpark_protocol.checks import Bounds, check_not_ahead, check_tick, checked
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, RECORDER
 from artpark_protocol.keys import KeySpace
-from artpark_protocol.messages import Event, Header, Progress, Tick
+from artpark_protocol.messages import Event, Header, Progress, Tick, encode
 from artpark_protocol.runtime import Backoff, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
 from recorder.trajectories import TrajectoryTable, earlier_tables, read_paths, table_for
@@ -133,8 +133,8 @@ def main(config: SwarmConfig, rrd_path: Path, *, spawn: bool = False,
                 keys.alive(COORDINATOR), zenoh.handlers.FifoChannel(16), history=True)
             token = s.liveliness().declare_token(keys.alive(RECORDER))
             pub = s.declare_publisher(keys.progress)
-            rec.progress = lambda step, t: pub.put(Progress(
-                swarm=config.swarm, module=RECORDER, step=step, sim_time=t).model_dump_json())
+            rec.progress = lambda step, t: pub.put(encode(Progress(
+                swarm=config.swarm, module=RECORDER, step=step, sim_time=t)))
             log.info("recording swarm %s to %s (recording %s%s)", config.swarm, rrd_path,
                      rlog.recording_id, ", resumed" if resume else "")
             code = rec.run(sub, alive, stop, table)
