@@ -403,9 +403,8 @@ class ChainBuilder:
         slots = slot_poses(np.asarray(q_head, dtype=float), len(self.order) - 1,
                            self.config.robot_for(head), self.config.robot)
         self.slots = {f: [float(c) for c in p] for f, p in zip(self.order[1:], slots, strict=True)}
-        robots = {m: self.config.robot_for(m) for m in self._ids}
-        poses = clear_staging(slots, st.back, st.side, self._where(), robots, self.config.robot,
-                              sorted(self.lost))
+        _, robots, where, lost = self._plan_inputs()
+        poses = clear_staging(slots, st.back, st.side, where, robots, self.config.robot, lost)
         return {f: [float(c) for c in p] for f, p in zip(self.order[1:], poses, strict=True)}
 
     # -------------------------------------------------------------------------------------
