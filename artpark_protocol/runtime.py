@@ -2,8 +2,10 @@
 counting, logging, atomic JSON files.
 
 Zenoh samples are received through channels polled with ``try_recv`` in each process's main
-loop (never in a callback, DESIGN §5); :class:`Backoff` keeps that loop from burning a core
-while idle and adds little latency when traffic flows.
+loop (never handled in a callback, DESIGN §5); :class:`Backoff` keeps that loop from burning a
+core while idle and adds little latency when traffic flows. A loop that waits for samples on
+known keys rings a :class:`Doorbell` from them and sleeps on it: it then wakes when a sample
+comes, not on a timer.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import logging
 import os
 import signal
 import sys
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -58,11 +61,41 @@ class StopFlag:
         return cls().__enter__()
 
 
-class Backoff:
-    """Sleep a little longer each idle poll: a few bare yields, then 20 µs doubling to ``cap``."""
+class Doorbell:
+    """Rung by a zenoh callback subscriber on the keys a loop waits for; the loop sleeps on it.
 
-    def __init__(self, cap: float = 0.002) -> None:
+    ``session.declare_subscriber(key, bell.ring)`` beside the loop's channel subscriber on the
+    same key: the callback only sets a :class:`threading.Event` (no zenoh call, nothing that
+    blocks, DESIGN §5). The samples themselves are still taken from the channel. A ring may come
+    a moment before its sample is in the channel: :class:`Backoff` polls twice more before it
+    sleeps on the bell again.
+    """
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+
+    def ring(self, _sample: object = None) -> None:
+        self._event.set()
+
+    def wait(self, timeout: float) -> bool:
+        """Sleep until rung or ``timeout`` [s] → whether it was rung (and unring it)."""
+        rung = self._event.wait(timeout)
+        self._event.clear()
+        return rung
+
+
+class Backoff:
+    """Sleep a little longer each idle poll: a few bare yields, then 20 µs doubling to ``cap``.
+
+    With a ``bell`` (:class:`Doorbell`): one yield and one 50 µs nap, then sleep on the bell
+    (at most ``idle`` s, so that what no bell rings for — signals, queries, liveliness — is
+    still seen); a ring starts over."""
+
+    def __init__(self, cap: float = 0.002, bell: Doorbell | None = None,
+                 idle: float = 0.02) -> None:
         self.cap = cap
+        self.bell = bell
+        self.idle = idle
         self._n = 0
 
     def reset(self) -> None:
@@ -70,7 +103,14 @@ class Backoff:
 
     def wait(self) -> None:
         self._n += 1
-        if self._n <= 3:
+        if self.bell is not None:
+            if self._n == 1:
+                time.sleep(0)
+            elif self._n == 2:
+                time.sleep(50e-6)
+            elif self.bell.wait(self.idle):
+                self._n = 0
+        elif self._n <= 3:
             time.sleep(0)
         else:
             time.sleep(min(self.cap, 20e-6 * 2 ** min(self._n - 4, 16)))

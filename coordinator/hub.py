@@ -27,7 +27,7 @@ from artpark_protocol.messages import (
     Tick,
     encode,
 )
-from artpark_protocol.runtime import DropCounter
+from artpark_protocol.runtime import Doorbell, DropCounter
 from coordinator.gate import StateGate
 
 FIFO_CAPACITY = 1 << 16
@@ -60,6 +60,10 @@ class Hub:
                            for m in config.module_ids}
         self.resume_q = session.declare_queryable(self.keys.resume_all, fifo(256))
         self.progress = session.declare_subscriber(self.keys.progress, fifo(256))
+        self.bell = Doorbell()
+        """rung by every state and every progress of the recorder: what the clock waits for"""
+        session.declare_subscriber(self.keys.states, self.bell.ring)
+        session.declare_subscriber(self.keys.progress, self.bell.ring)
         self.recorded = -1
         """the last step the recorder said it has taken (:meth:`recorder_progress`)"""
         self.session = session

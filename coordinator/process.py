@@ -204,7 +204,7 @@ class Coordinator:
                 return False
             self.hub.serve_resume(k, builder.last, builder.order)
             self.handle_membership(k, t, builder, live)
-            time.sleep(pause)
+            self.hub.bell.wait(pause)
         return True
 
     def take_over(self) -> tuple[ChainBuilder, int, float] | None:
@@ -318,7 +318,7 @@ class Coordinator:
         reason = "timeout"
         wall0 = time.monotonic() - k * period / sim.realtime if sim.realtime > 0 else (
             time.monotonic())
-        backoff = Backoff()
+        backoff = Backoff(bell=self.hub.bell)
         got: dict[str, ModuleState] = {}
         while True:
             t = k * period

@@ -112,6 +112,20 @@ class StateCache:
         ``dropped``."""
         return {m.module: np.asarray(m.q, dtype=float) for m in self.latest(step)}
 
+    def late(self, step: int, everyone: bool) -> list[str]:
+        """The modules whose state of ``step`` is due but not here yet: their latest checked
+        state is of ``step`` − 1, so they were stepping then (in lockstep the clock moves on
+        only once every live module's state of ``step`` is out: it is on its way). Only the
+        leader unless ``everyone``. Decodes what came since the last call, as :meth:`latest`."""
+        modules = self.taken if everyone else [m for m in (self.leader,) if m in self.taken]
+        out = []
+        for module in modules:
+            self._settle(module)
+            taken = self.taken[module]
+            if taken and taken[-1].step == step - 1:
+                out.append(module)
+        return out
+
     def latest(self, step: int) -> list[ModuleState]:
         """Every other module's latest checked state at or before ``step``, in the config's
         order (what :meth:`others_at_or_before` reads the poses from)."""

@@ -61,7 +61,7 @@ from artpark_protocol.messages import (
     encode,
     kind_of,
 )
-from artpark_protocol.runtime import Backoff, DropCounter, StopFlag
+from artpark_protocol.runtime import Backoff, Doorbell, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
 from modules.leader_state import StateCache
 from modules.robot import RobotSide
@@ -69,6 +69,10 @@ from modules.world import WorldSide
 
 FIFO_CAPACITY = 4096
 RESUME_TIMEOUT = 2.0
+STATE_GRACE = 0.05
+"""[wall s] how long a step waits for a state of the last step still on its way (lockstep: the
+tick can overtake another module's state on the bus); a module that stopped sending costs this
+once"""
 """Wall seconds a starting module waits for the coordinator's answer to its resume query (it
 asks again, up to ``supervision.hub_timeout``: the coordinator may be restarting)."""
 
@@ -100,6 +104,9 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         fifo = zenoh.handlers.FifoChannel
         clock = s.declare_subscriber(keys.clock, fifo(FIFO_CAPACITY))
         coord = s.declare_subscriber(keys.coordinator_all, fifo(FIFO_CAPACITY))
+        bell = Doorbell()  # the loop sleeps until a tick or the coordinator's word comes
+        s.declare_subscriber(keys.clock, bell.ring)
+        s.declare_subscriber(keys.coordinator_all, bell.ring)
         states = s.declare_subscriber(keys.states, fifo(FIFO_CAPACITY))
         alive = s.liveliness().declare_subscriber(keys.alive(COORDINATOR), fifo(64),
                                                   history=True)
@@ -208,7 +215,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                   {"step": last_step, "phase": robot.phase})
         else:
             event("started", f"{module_id} started", {"controller": config.controller.name})
-        backoff = Backoff()
+        backoff = Backoff(bell=bell)
         hub_lost: float | None = None
         hub_gap: float | None = None
         """[wall s] how long the last loss of the coordinator lasted"""
@@ -260,8 +267,12 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
             last_step = cache.now = tick.step
             k, t = tick.step, tick.sim_time
             q = world.q.copy()
-            others = (cache.others_at_or_before(k - 1)
-                      if config.avoidance.enabled or world.sees_others(robot.tracking) else None)
+            sees_others = config.avoidance.enabled or world.sees_others(robot.tracking)
+            grace = time.monotonic() + STATE_GRACE  # what this step senses: the same every run
+            while cache.late(k - 1, sees_others) and time.monotonic() < grace:
+                time.sleep(20e-6)
+                drain_states()
+            others = cache.others_at_or_before(k - 1) if sees_others else None
             readings, truth, world_events = world.sense(
                 k, t, robot.tracking, cache.at_or_before(k - 1), others=others)
             if config.avoidance.enabled:

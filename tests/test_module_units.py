@@ -532,3 +532,18 @@ def test_a_staging_module_detours_past_a_body_standing_in_its_way(blocker: list[
     assert any(n.startswith("detour past m3") for n in notes)
     assert reached is not None and reached < 25.0
     assert touching == 0
+
+
+def test_a_state_of_the_last_step_still_on_its_way_is_late_until_it_comes(cache_of_m2):
+    c, _ = cache_of_m2
+    c.follow("m1")
+    for m in ("m1", "m3"):
+        c.add(m, payload(m, 6))
+    c.add("m1", payload("m1", 7))
+    assert c.late(7, everyone=True) == ["m3"]  # stepped at 6, its 7 not here yet
+    assert c.late(7, everyone=False) == []  # the leader's is
+    c.add("m3", payload("m3", 7))
+    assert c.late(7, everyone=True) == []
+    assert c.late(9, everyone=True) == []  # none stepped at 8: none is due
+    c.add("m1", payload("m1", 8))
+    assert c.late(9, everyone=False) == ["m1"]
