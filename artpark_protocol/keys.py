@@ -27,6 +27,7 @@ key                                     topic                       sender
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 from artpark_protocol.ids import COORDINATOR, PREFIX, RECORDER, RESERVED, check_id, is_id
 
@@ -82,8 +83,16 @@ class Key:
 
 
 def parse_key(key: str) -> Key:
-    """The :class:`Key` of any swarm's key; ValueError for a key outside the key space."""
-    parts = str(key).split("/")
+    """The :class:`Key` of any swarm's key; ValueError for a key outside the key space.
+
+    Cached: every process parses the same few keys (a swarm has a handful per module) every
+    step; a :class:`Key` is immutable, a key that does not parse is not cached."""
+    return _parse_key(str(key))
+
+
+@lru_cache(maxsize=1024)
+def _parse_key(key: str) -> Key:
+    parts = key.split("/")
     if len(parts) < 3 or parts[0] != PREFIX or not is_id(parts[1]):
         raise ValueError(f"foreign key {key!r}")
     swarm, rest = parts[1], parts[2:]
