@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -34,17 +35,36 @@ def closed(corners: np.ndarray) -> np.ndarray:
     return np.vstack([corners, corners[:1]])
 
 
-def body_strips(q: np.ndarray, params: RobotParams) -> tuple[np.ndarray, np.ndarray]:
-    """Closed outlines (5, 2) of the front and rear bodies of a module in state q (4,)."""
-    front, rear = kin.outlines(q, params)
-    return closed(front), closed(rear)
+class Drawings(NamedTuple):
+    """What a module's truth looks like at K states, for the world view: front and rear outlines
+    (K, 5, 2) (closed), the joint J (K, 2), the two coupler bars P → front tip and R → rear tip
+    (K, 2, 2, 2), the three rear beacons (K, 3, 2)."""
+
+    front: np.ndarray
+    rear: np.ndarray
+    joint: np.ndarray
+    couplers: np.ndarray
+    beacons: np.ndarray
 
 
-def coupler_bars(q: np.ndarray, params: RobotParams) -> list[np.ndarray]:
-    """The two coupler bars as segments (2, 2): P → front coupler tip, R → rear coupler tip."""
-    p = np.asarray(q[:2], dtype=float)
-    r = kin.rear_frame(q, params)[:2]
-    return [np.stack([p, kin.front_coupler(q, params)]), np.stack([r, kin.rear_coupler(q, params)])]
+def placed(frames: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Points (M, 2) given in each of K frames (K, 3) → world (K, M, 2)."""
+    c, s = np.cos(frames[:, 2:3]), np.sin(frames[:, 2:3])
+    x, y = local[:, 0], local[:, 1]
+    return np.stack([frames[:, 0:1] + c * x - s * y, frames[:, 1:2] + s * x + c * y], axis=-1)
+
+
+def drawings(qs: np.ndarray, params: RobotParams) -> Drawings:
+    """:class:`Drawings` of one module at states qs (K, 4) (or one state (4,): K = 1), all at
+    once: the recorder queues a module's states and draws them together. The outlines are
+    :func:`artpark_core.kinematics.outlines`, closed."""
+    qs = np.asarray(qs, dtype=float).reshape(-1, 4)
+    rear = kin.rear_frame(qs, params)
+    front_local, rear_local = kin.body_boxes_local(params)
+    bars = np.stack([np.stack([qs[:, :2], kin.front_coupler(qs, params)], axis=1),
+                     np.stack([rear[:, :2], kin.rear_coupler(qs, params)], axis=1)], axis=1)
+    return Drawings(placed(qs[:, :3], closed(front_local)), placed(rear, closed(rear_local)),
+                    kin.joint(qs, params), bars, placed(rear, params.beacons_array()))
 
 
 def frame_arrows(frame: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
@@ -108,22 +128,38 @@ def grid_lines(x_range: Sequence[float], y_range: Sequence[float],
 
 
 class Trail:
-    """The path of one module's P, thinned: a point every ``spacing`` metres, at most ``cap``."""
+    """The path of one module's P, thinned: a point every ``spacing`` metres, at most ``cap``.
+
+    Kept in one float array (grown by doubling), so that logging the trail hands Rerun an
+    (n, 2) array — its fast path — rather than a list of tuples to convert point by point."""
 
     def __init__(self, spacing: float = TRAIL_SPACING, cap: int = TRAIL_MAX) -> None:
         self.spacing = spacing
         self.cap = cap
-        self.points: list[tuple[float, float]] = []
+        self._buf = np.empty((64, 2))
+        self._n = 0
+
+    @property
+    def points(self) -> np.ndarray:
+        """The trail so far, (n, 2), oldest first (a view: copy it to keep it)."""
+        return self._buf[: self._n]
 
     def add(self, x: float, y: float) -> bool:
         """Add P = (x, y) if it moved far enough; True when the trail changed."""
-        if self.points:
-            lx, ly = self.points[-1]
+        n = self._n
+        if n:
+            lx, ly = self._buf[n - 1]
             if math.hypot(x - lx, y - ly) < self.spacing:
                 return False
-        self.points.append((x, y))
-        if len(self.points) > self.cap:
-            self.points = self.points[:-1:2] + [self.points[-1]]
+        if n == len(self._buf):
+            self._buf = np.concatenate([self._buf, np.empty_like(self._buf)])
+        self._buf[n] = x, y
+        n += 1
+        if n > self.cap:  # every other point, and the newest
+            kept = np.concatenate([self._buf[: n - 1 : 2], self._buf[n - 1 : n]])
+            n = len(kept)
+            self._buf[:n] = kept
+        self._n = n
         return True
 
 

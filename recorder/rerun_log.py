@@ -75,12 +75,12 @@ from artpark_protocol.messages import (
     Tick,
 )
 from recorder.blueprint import SIGNALS, default_blueprint
+from recorder.columns import Rows, TimeIndex
 from recorder.geometry import (
     Trail,
     all_finite,
     bearing_rays,
-    body_strips,
-    coupler_bars,
+    drawings,
     frame_arrows,
     grid_lines,
 )
@@ -107,7 +107,8 @@ PLOT_TRANSFORMS = {"resection_quality": _log10_or_nan, "position_std": _log10_or
 
 FLIP_Y = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
 """Half-turn about x: shows the y-up world in Rerun's y-down 2-D view."""
-EMPTY_STRIPS = rr.LineStrips2D.from_fields(strips=[])
+NOTHING = np.empty((0, 2))
+"""No instances: a drawing cleared (:meth:`RerunLog._clear`)."""
 TRUTH_SIGNALS = frozenset({"e", "theta1", "theta2", "phi"})
 """The series taken from the world side's view (the rest: the robot side's)."""
 
@@ -180,10 +181,20 @@ class RerunLog:
         self._trails: dict[str, Trail] = {}
         self._phases: dict[str, str] = {}
         self._chain: Chain | None = None
-        self._drawn: dict[str, Any] = {}
+        self._drawn: dict[str, Rows] = {}
+        """the drawings that are shown now (a later :meth:`_clear` removes them)"""
+        self._rows: dict[str, Rows] = {}
+        self._poses: dict[str, tuple[list[int], list[float], list[np.ndarray]]] = {}
+        """each module's states not drawn yet (:meth:`_send_poses`): steps, sim times, q"""
+        self._clock: tuple[int, float] | None = None
+        """the stream's time as last set (:meth:`_log`)"""
+        self._now = (0, 0.0)
+        """the step and sim time of the message being logged"""
         self._styled: set[str] = set()
         self._series: dict[str, tuple[list[int], list[float], list[float]]] = {}
         self._series_batch = 8 if (spawn or connect) else 256
+        self._rows_batch = 1 if (spawn or connect) else 64
+        """drawings queued per entity before they go out (a viewer watching: each step)"""
         self._assigned: dict[str, str | None] = {}
         self._collisions: list[CollisionRecord] = []
 
@@ -233,8 +244,7 @@ class RerunLog:
         ``error``): a gap in the recording and why."""
         if self._closed:
             return
-        self.stream.set_time("step", sequence=int(step))
-        self.stream.set_time("sim_time", duration=float(sim_time))
+        self._now = (int(step), float(sim_time))
         level = rr.TextLogLevel.ERROR if error else rr.TextLogLevel.WARN
         self._log("events/recorder", rr.TextLog(text, level=level))
         self.counts["note"] += 1
@@ -252,7 +262,7 @@ class RerunLog:
         waiting for it: after this, a SIGKILL loses only what comes next."""
         if self._closed:
             return
-        self._flush_series()
+        self._flush_queues()
         self.stream.flush(timeout_sec=0.0)
 
     def close(self) -> None:
@@ -261,7 +271,7 @@ class RerunLog:
             return
         self._closed = True
         try:
-            self._flush_series()
+            self._flush_queues()
             self.stream.flush(timeout_sec=10.0)
         finally:
             self.stream.disconnect()
@@ -286,19 +296,33 @@ class RerunLog:
         return self.config.robot
 
     def _log(self, path: str, *entity: Any, static: bool = False) -> None:
+        if not static and self._clock != self._now:
+            self._clock = step, sim_time = self._now
+            self.stream.set_time("step", sequence=step)
+            self.stream.set_time("sim_time", duration=sim_time)
         self.stream.log(path, *entity, static=static)
 
-    def _draw(self, path: str, entity: Any, empty: Any) -> None:
-        """Log ``entity``; a later :meth:`_clear` of ``path`` logs ``empty`` (the same kind with
-        no instances, which leaves the static style in place, unlike ``rr.Clear``)."""
-        self._drawn[path] = empty
-        self._log(path, entity)
+    def _row(self, path: str, archetype: Any, **arrays: np.ndarray) -> Rows:
+        """Queue one drawing of ``path`` at the current message's time: ``arrays`` are the
+        archetype's fields, one entry per instance (:class:`~recorder.columns.Rows`)."""
+        rows = self._rows.get(path)
+        if rows is None:
+            rows = self._rows[path] = Rows(archetype, tuple(arrays))
+        rows.add(*self._now, **arrays)
+        if len(rows) >= self._rows_batch:
+            rows.send(self.stream, path, TimeIndex())
+        return rows
+
+    def _draw(self, path: str, archetype: Any, **arrays: np.ndarray) -> None:
+        """:meth:`_row`; a later :meth:`_clear` of ``path`` draws it with no instances (which
+        leaves the static style in place, unlike ``rr.Clear``)."""
+        self._drawn[path] = self._row(path, archetype, **arrays)
 
     def _clear(self, path: str) -> None:
         """Remove what :meth:`_draw` put at ``path``, once."""
-        empty = self._drawn.pop(path, None)
-        if empty is not None:
-            self._log(path, empty)
+        rows = self._drawn.pop(path, None)
+        if rows is not None:
+            self._row(path, rows.archetype, **{f: NOTHING for f in rows.fields})
 
     def _push(self, path: str, step: int, sim_time: float, value: float) -> None:
         """Queue one scalar; queues go out as columns (far cheaper than one log per value)."""
@@ -309,17 +333,42 @@ class RerunLog:
         if len(steps) >= self._series_batch:
             self._flush_series(path)
 
-    def _flush_series(self, path: str | None = None) -> None:
+    def _flush_series(self, path: str | None = None, index: TimeIndex | None = None) -> None:
         """Send the queued scalars of ``path`` (all paths when None)."""
+        index = index or TimeIndex()
         for p in [path] if path is not None else list(self._series):
             steps, times, values = self._series.pop(p, ([], [], []))
             if steps:
-                self.stream.send_columns(
-                    p,
-                    indexes=[rr.TimeColumn("step", sequence=steps),
-                             rr.TimeColumn("sim_time", duration=times)],
-                    columns=rr.Scalars.columns(scalars=values),
-                )
+                self.stream.send_columns(p, indexes=index.of(steps, times),
+                                         columns=rr.Scalars.columns(scalars=np.asarray(values)))
+
+    def _flush_queues(self) -> None:
+        """Send every queued scalar, pose and drawing; those queued at the same steps share
+        their time columns."""
+        index = TimeIndex()
+        self._flush_series(index=index)
+        for m in list(self._poses):
+            self._send_poses(m, index)
+        for path, rows in self._rows.items():
+            rows.send(self.stream, path, index)
+
+    def _send_poses(self, m: str, index: TimeIndex) -> None:
+        """Draw the queued states of module ``m`` (:func:`~recorder.geometry.drawings`, all at
+        once) and send them: outlines, joint, couplers, beacons, a row per state."""
+        steps, times, qs = self._poses.pop(m, ([], [], []))
+        if not steps:
+            return
+        d = drawings(np.array(qs), self.robot(m))
+        k, base, time_columns = len(steps), f"world/{m}", index.of(steps, times)
+        strips, points = rr.LineStrips2D.columns, rr.Points2D.columns
+        for part, columns in (("front", strips(strips=d.front).partition([1] * k)),
+                              ("rear", strips(strips=d.rear).partition([1] * k)),
+                              ("joint", points(positions=d.joint).partition([1] * k)),
+                              ("couplers", strips(strips=d.couplers.reshape(-1, 2, 2))
+                               .partition([2] * k)),
+                              ("beacons", points(positions=d.beacons.reshape(-1, 2))
+                               .partition([3] * k))):
+            self.stream.send_columns(f"{base}/{part}", indexes=time_columns, columns=columns)
 
     def _style(self, m: str) -> None:
         """Colours, widths and labels of one module's entities, logged once as static data;
@@ -351,8 +400,8 @@ class RerunLog:
                       static=True)
 
     def _stamp(self, msg: BaseModel) -> None:
-        self.stream.set_time("step", sequence=int(msg.step))  # type: ignore[attr-defined]
-        self.stream.set_time("sim_time", duration=float(msg.sim_time))  # type: ignore[attr-defined]
+        """The message's time for what it draws (the stream's clock is set when it is used)."""
+        self._now = (int(msg.step), float(msg.sim_time))  # type: ignore[attr-defined]
 
     def _log_static(self) -> None:
         self._log("world", rr.Transform3D(mat3x3=FLIP_Y), static=True)
@@ -370,8 +419,7 @@ class RerunLog:
         if self.resume:  # the nodes come with the first state (its phase) after the gap
             return
         # not static: static data would hide every later update of the nodes
-        self.stream.set_time("step", sequence=0)
-        self.stream.set_time("sim_time", duration=0.0)
+        self._now = (0, 0.0)
         self._log_chain_nodes()
 
     # -- handlers -------------------------------------------------------------------------------
@@ -394,18 +442,14 @@ class RerunLog:
         if self._drawn_q.get(m) == qkey:  # parked modules cost nothing
             return
         self._drawn_q[m] = qkey
-        params = self.robot(m)
-        front, rear = body_strips(q, params)
-        base = f"world/{m}"
-        self._log(f"{base}/front", rr.LineStrips2D.from_fields(strips=[front]))
-        self._log(f"{base}/rear", rr.LineStrips2D.from_fields(strips=[rear]))
-        self._log(f"{base}/joint", rr.Points2D.from_fields(positions=[kin.joint(q, params)]))
-        self._log(f"{base}/couplers", rr.LineStrips2D.from_fields(strips=coupler_bars(q, params)))
-        self._log(f"{base}/beacons", rr.Points2D.from_fields(
-            positions=kin.beacons_world(q, params)))
+        poses = self._poses.setdefault(m, ([], [], []))
+        for queue, value in zip(poses, (*self._now, q), strict=True):
+            queue.append(value)
+        if len(poses[0]) >= self._rows_batch:
+            self._send_poses(m, TimeIndex())
         trail = self._trails.setdefault(m, Trail())
         if trail.add(float(q[0]), float(q[1])) and len(trail.points) >= 2:
-            self._log(f"{base}/trail", rr.LineStrips2D.from_fields(strips=[trail.points]))
+            self._row(f"world/{m}/trail", rr.LineStrips2D, strips=trail.points[None].copy())
 
     def _on_telemetry(self, msg: Telemetry) -> None:
         m = msg.module
@@ -435,8 +479,7 @@ class RerunLog:
             self._clear(path)
             return
         origins, vectors = frame_arrows(frame, 0.06)
-        self._draw(path, rr.Arrows2D.from_fields(origins=origins, vectors=vectors),
-                   rr.Arrows2D.from_fields(origins=[], vectors=[]))
+        self._draw(path, rr.Arrows2D, origins=origins, vectors=vectors)
 
     def _draw_estimate(
         self, m: str, frame: np.ndarray | None, estimate: Sequence[float] | None
@@ -452,12 +495,10 @@ class RerunLog:
             return
         est = np.asarray(estimate, dtype=float)
         pose = kin.compose(frame, est[:3])
-        front, rear = body_strips(np.array([pose[0], pose[1], pose[2], est[3]]), self.robot(m))
+        d = drawings(np.array([pose[0], pose[1], pose[2], est[3]]), self.robot(m))
         origins, vectors = frame_arrows(pose, 0.05)
-        self._draw(path, rr.LineStrips2D.from_fields(strips=[front, rear]), EMPTY_STRIPS)
-        self._draw(f"{path}/heading",
-                   rr.Arrows2D.from_fields(origins=origins[:1], vectors=vectors[:1]),
-                   rr.Arrows2D.from_fields(origins=[], vectors=[]))
+        self._draw(path, rr.LineStrips2D, strips=np.concatenate([d.front, d.rear]))
+        self._draw(f"{path}/heading", rr.Arrows2D, origins=origins[:1], vectors=vectors[:1])
 
     def _draw_rays(
         self, m: str, frame: np.ndarray | None, bearings: Sequence[float] | None
@@ -478,7 +519,7 @@ class RerunLog:
         if not rays:
             self._clear(path)
             return
-        self._draw(path, rr.LineStrips2D.from_fields(strips=rays), EMPTY_STRIPS)
+        self._draw(path, rr.LineStrips2D, strips=np.stack(rays))
 
     def _on_event(self, msg: Event) -> None:
         sender = msg.module

@@ -20,6 +20,7 @@ from rerun.chunk import RrdReader
 from artpark_core import kinematics as kin
 from artpark_core import positioning as pos
 from artpark_core.plant import Plant
+from artpark_core.robot import RobotParams
 from artpark_core.sensing import bearings
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import (
@@ -33,7 +34,7 @@ from artpark_protocol.messages import (
     TruthView,
 )
 from recorder.blueprint import SIGNALS
-from recorder.geometry import Trail
+from recorder.geometry import Trail, drawings
 from recorder.rerun_log import RerunLog, format_event, stampable
 from recorder.viewer import port_open, rerun_executable, viewer_command
 
@@ -261,7 +262,7 @@ def test_trail_thins_but_keeps_its_ends() -> None:
     for i in range(1, 100):
         trail.add(0.02 * i, 0.0)
     assert 2 <= len(trail.points) <= 10
-    assert trail.points[0] == (0.0, 0.0) and trail.points[-1] == (0.02 * 99, 0.0)
+    assert tuple(trail.points[0]) == (0.0, 0.0) and tuple(trail.points[-1]) == (0.02 * 99, 0.0)
 
 
 def test_event_lines_do_not_repeat_sender_or_kind() -> None:
@@ -381,3 +382,53 @@ def test_the_trajectory_table_has_a_row_per_module_per_step(tmp_path: Path) -> N
             assert math.isnan(r["v"]) and math.isnan(r["omega"])
         else:
             assert (r["v"], r["omega"]) == (0.1, 0.05)
+
+
+def test_a_modules_drawings_at_many_states_are_its_geometry_at_each() -> None:
+    params = RobotParams()
+    rng = np.random.default_rng(3)
+    qs = np.column_stack([rng.uniform(-5, 5, (7, 2)), rng.uniform(-np.pi, np.pi, 7),
+                          rng.uniform(-1, 1, 7)])
+    d = drawings(qs, params)
+    assert d.front.shape == d.rear.shape == (7, 5, 2) and d.couplers.shape == (7, 2, 2, 2)
+    for i, q in enumerate(qs):
+        front, rear = kin.outlines(q, params)
+        assert np.allclose(d.front[i], np.vstack([front, front[:1]]), atol=1e-12)
+        assert np.allclose(d.rear[i], np.vstack([rear, rear[:1]]), atol=1e-12)
+        assert np.allclose(d.joint[i], kin.joint(q, params), atol=1e-12)
+        assert np.allclose(d.couplers[i, 0], [q[:2], kin.front_coupler(q, params)], atol=1e-12)
+        assert np.allclose(d.couplers[i, 1], [kin.rear_frame(q, params)[:2],
+                                              kin.rear_coupler(q, params)], atol=1e-12)
+        assert np.allclose(d.beacons[i], kin.beacons_world(q, params), atol=1e-12)
+    one = drawings(qs[2], params)
+    assert all(np.allclose(a[0], b[2]) for a, b in zip(one, d, strict=True))
+
+
+def test_queued_rows_are_stored_one_row_per_step_cleared_rows_empty(tmp_path: Path) -> None:
+    import rerun as rr
+
+    from recorder.columns import Rows, TimeIndex
+
+    path = tmp_path / "rows.rrd"
+    stream = rr.RecordingStream("rows-test", recording_id="rows")
+    stream.set_sinks(rr.FileSink(path))
+    strips = Rows(rr.LineStrips2D, ("strips",))
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 0]], dtype=float)
+    strips.add(3, 0.15, strips=square[None])
+    strips.add(4, 0.20, strips=np.empty((0, 2)))  # cleared
+    strips.add(5, 0.25, strips=np.stack([square, 2 * square]))
+    arrows = Rows(rr.Arrows2D, ("origins", "vectors"))
+    arrows.add(3, 0.15, origins=np.zeros((1, 2)), vectors=np.ones((1, 2)))
+    with pytest.raises(ValueError, match="vectors: 2 instances"):
+        arrows.add(4, 0.20, origins=np.zeros((1, 2)), vectors=np.ones((2, 2)))
+    index = TimeIndex()
+    strips.send(stream, "a", index)
+    arrows.send(stream, "b", index)
+    assert len(strips) == 0 and len(arrows) == 0
+    stream.flush(timeout_sec=10.0)
+    stream.disconnect()
+    assert column(path, "/a", "step") == [3, 4, 5]
+    rows = column(path, "/a", "LineStrips2D:strips")
+    assert [len(r or []) for r in rows] == [1, 0, 2]
+    assert np.allclose(rows[2][1], 2 * square)
+    assert column(path, "/b", "step") == [3]
