@@ -151,17 +151,22 @@ def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarr
     """argmin |z − z_nom|² subject to a z ≥ b, for z in the plane: a (M, 2), b (M,).
 
     Exact: the optimum is z_nom, its projection on one constraint's line, or the crossing of
-    two lines; every candidate is tested and the cheapest feasible one wins. If none is feasible
+    two lines; z_nom itself when it is feasible, else every candidate is tested and the
+    cheapest feasible one wins. If none is feasible
     (the constraints contradict each other), the candidate of least worst violation. → (z, worst
     violation ≥ 0)."""
     z_nom = np.asarray(z_nom, dtype=float)
+    m = len(a)
+    if m == 0 or (nominal := float(np.max(b - a @ z_nom))) <= FEASIBLE_TOL:
+        # the nominal command is feasible: it is the optimum (cost 0), nothing to search —
+        # the common case, and the search is O(M²) candidates against M rows
+        return z_nom.copy(), max(nominal, 0.0) if m else 0.0
     cands = [z_nom]
     norms = np.einsum("ij,ij->i", a, a)
     ok = norms > 1e-18
     if ok.any():
         t = (b[ok] - a[ok] @ z_nom) / norms[ok]
         cands.extend(z_nom + t[:, None] * a[ok])
-    m = len(a)
     if m >= 2:
         i, j = np.triu_indices(m, 1)
         det = a[i, 0] * a[j, 1] - a[i, 1] * a[j, 0]
@@ -172,7 +177,7 @@ def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarr
         cands.extend(np.column_stack([zx, zy]))
     cands.append(np.zeros(2))
     z = np.array(cands)
-    viol = np.max(np.maximum(b[None, :] - z @ a.T, 0.0), axis=1) if m else np.zeros(len(z))
+    viol = np.max(np.maximum(b[None, :] - z @ a.T, 0.0), axis=1)
     cost = np.sum((z - z_nom) ** 2, axis=1)
     feasible = viol <= FEASIBLE_TOL
     if feasible.any():
