@@ -15,8 +15,8 @@ from artpark_protocol.config import SwarmConfig
 
 TRAIL_SPACING = 0.005
 """A trail point is added once P moved this far from the last one [m]."""
-TRAIL_MAX = 4000
-"""Points kept in a trail; beyond, every other point is dropped."""
+TRAIL_PIECE = 100
+"""Points in one piece of a trail (:class:`Trail`); a full piece is drawn for good."""
 RAY_DEFAULT = 0.5
 """Length of a bearing ray when the beacon's position is unknown [m]."""
 GRID_SPACING = 0.5
@@ -128,39 +128,52 @@ def grid_lines(x_range: Sequence[float], y_range: Sequence[float],
 
 
 class Trail:
-    """The path of one module's P, thinned: a point every ``spacing`` metres, at most ``cap``.
+    """The path of one module's P, a point every ``spacing`` metres, in pieces of ``piece``
+    points (each piece starts at the last point of the one before).
 
-    Kept in one float array (grown by doubling), so that logging the trail hands Rerun an
-    (n, 2) array — its fast path — rather than a list of tuples to convert point by point."""
+    The recorder draws the current piece again whenever it grows, and a full piece stays drawn
+    under its own entity: a step costs at most ``piece`` points, whatever the length of the
+    run (drawing the whole path every step made a 32-module run's recording 745 MB). The
+    points are one float array (Rerun's fast path)."""
 
-    def __init__(self, spacing: float = TRAIL_SPACING, cap: int = TRAIL_MAX) -> None:
+    def __init__(self, spacing: float = TRAIL_SPACING, piece: int = TRAIL_PIECE) -> None:
+        if piece < 2:
+            raise ValueError(f"a trail piece needs at least 2 points, not {piece}")
         self.spacing = spacing
-        self.cap = cap
-        self._buf = np.empty((64, 2))
+        self.piece = piece
+        self.index = 0
+        """the number of the current piece (0 first)"""
+        self.done: list[tuple[int, np.ndarray]] = []
+        """full pieces (number, points) not taken yet (:meth:`take_done`)"""
+        self._buf = np.empty((piece, 2))
         self._n = 0
 
     @property
     def points(self) -> np.ndarray:
-        """The trail so far, (n, 2), oldest first (a view: copy it to keep it)."""
+        """The current piece, (n, 2), oldest first (a view: copy it to keep it)."""
         return self._buf[: self._n]
 
     def add(self, x: float, y: float) -> bool:
-        """Add P = (x, y) if it moved far enough; True when the trail changed."""
+        """Add P = (x, y) if it moved far enough; True when the trail changed (a full piece is
+        then put aside in :attr:`done` and the next begins at its last point)."""
         n = self._n
         if n:
             lx, ly = self._buf[n - 1]
             if math.hypot(x - lx, y - ly) < self.spacing:
                 return False
-        if n == len(self._buf):
-            self._buf = np.concatenate([self._buf, np.empty_like(self._buf)])
+        if n == self.piece:
+            self.done.append((self.index, self._buf.copy()))
+            self.index += 1
+            self._buf[0] = self._buf[n - 1]
+            n = 1
         self._buf[n] = x, y
-        n += 1
-        if n > self.cap:  # every other point, and the newest
-            kept = np.concatenate([self._buf[: n - 1 : 2], self._buf[n - 1 : n]])
-            n = len(kept)
-            self._buf[:n] = kept
-        self._n = n
+        self._n = n + 1
         return True
+
+    def take_done(self) -> list[tuple[int, np.ndarray]]:
+        """The full pieces put aside since the last call."""
+        out, self.done = self.done, []
+        return out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,7 +12,8 @@ SIGINT/SIGTERM close it too. Closing the RerunLog writes the .rrd footer.
 
 Healing (the run goes on when a process is lost and ``up`` starts it again):
 
-* **A SIGKILL loses little.** Every :data:`FLUSH_EVERY` wall seconds the queued scalars go out
+* **A SIGKILL loses little.** Every :data:`FLUSH_EVERY` wall seconds the queued scalars and
+  drawings go out
   and Rerun's batcher is flushed, and the trajectory table is rewritten now and then
   (:data:`TABLE_EVERY`); a file left without its footer is made whole by
   ``artpark_swarm.recordings.repair``. At every tick it takes it says so on

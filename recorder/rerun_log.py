@@ -11,7 +11,9 @@ entity path                    what
 ``world/<m>/joint``            the articulation joint J
 ``world/<m>/couplers``         front coupler (ahead of P) and rear coupler (behind R) as bars
 ``world/<m>/beacons``          the three rear beacons A, B, C
-``world/<m>/trail``            the path of P so far (a line strip, thinned to ~5 mm spacing)
+``world/<m>/trail/<k>``        the path of P so far, a point every 5 mm, in pieces of 100 points
+                               (the current piece grows; a full one stays: the cost of a
+                               step does not grow with the run)
 ``world/<m>/target``           the target frame the module docks to (x and y axis arrows)
 ``world/<m>/rays``             bearing rays from P to the leader's beacons it sees
 ``world/<m>/estimate``         the estimated pose (outline and heading arrow), from the
@@ -37,8 +39,16 @@ that a recorder started in place of a lost one (``resume=True``) continues the s
 recording in a file of its own (``recording.1.rrd``, …): opened together they are one timeline
 with a gap. Each instance logs the blueprint and the static data itself, so its file is usable
 alone. :meth:`RerunLog.flush` (called a few times a second by the recorder process) bounds what
-a SIGKILL can lose: the scalars queued here, plus what Rerun's batcher holds (it writes at least
-every 0.2 s by default; a shorter tick made files ~30 % larger for little gain, measured).
+a SIGKILL can lose: the scalars and drawings queued here, plus what Rerun's batcher holds (it
+writes at least every 0.2 s by default; a shorter tick made files ~30 % larger for little gain,
+measured).
+
+Per-step drawings are queued, not logged one by one: a module's states are drawn together
+(:func:`recorder.geometry.drawings`, vectorised) and every entity's rows go out with
+``send_columns`` (:mod:`recorder.columns`) when 64 are queued or at a flush — the same rows at
+the same times as a ``log`` per step, at a fraction of the cost (measured at 16 modules: the
+recorder's CPU fell from 17 to 6 ms a step). With a viewer watching (``spawn``/``connect``)
+each step goes out at once.
 
 Nothing here opens a network socket unless asked: ``spawn=True`` starts a native viewer bound to
 127.0.0.1 (:mod:`recorder.viewer`), ``connect=URL`` streams to a running viewer or server.
@@ -179,6 +189,8 @@ class RerunLog:
         self._drawn_q: dict[str, tuple[float, ...]] = {}
         self._targets: dict[str, tuple[Any, ...] | None] = {}
         self._trails: dict[str, Trail] = {}
+        self._seeded: set[str] = set()
+        """modules whose trail was seeded (:meth:`seed_trails`) and is not drawn yet"""
         self._phases: dict[str, str] = {}
         self._chain: Chain | None = None
         self._drawn: dict[str, Rows] = {}
@@ -256,6 +268,7 @@ class RerunLog:
             trail = self._trails.setdefault(m, Trail())
             for x, y in points:
                 trail.add(x, y)
+            self._seeded.add(m)
 
     def flush(self) -> None:
         """Send what is queued (the scalar columns) and start a flush of Rerun's batcher without
@@ -370,6 +383,10 @@ class RerunLog:
                                .partition([3] * k))):
             self.stream.send_columns(f"{base}/{part}", indexes=time_columns, columns=columns)
 
+    def _trail_style(self, m: str) -> Any:
+        return rr.LineStrips2D.from_fields(colors=[lighter(self.colour(m), 0.4)],
+                                           radii=pts(0.75))
+
     def _style(self, m: str) -> None:
         """Colours, widths and labels of one module's entities, logged once as static data;
         the per-step logs then carry geometry only."""
@@ -385,7 +402,6 @@ class RerunLog:
             "joint": rr.Points2D.from_fields(colors=[c], radii=pts(2.5)),
             "couplers": strips(colors=[lighter(c, 0.3)], radii=pts(1.5)),
             "beacons": rr.Points2D.from_fields(colors=[BEACON], radii=pts(2.5)),
-            "trail": strips(colors=[lighter(c, 0.4)], radii=pts(0.75)),
             "target": rr.Arrows2D.from_fields(colors=[c], radii=pts(1.25)),
             "estimate": strips(colors=[lighter(c, 0.6)], radii=pts(0.75)),
             "estimate/heading": rr.Arrows2D.from_fields(colors=[lighter(c, 0.6)],
@@ -448,8 +464,22 @@ class RerunLog:
         if len(poses[0]) >= self._rows_batch:
             self._send_poses(m, TimeIndex())
         trail = self._trails.setdefault(m, Trail())
-        if trail.add(float(q[0]), float(q[1])) and len(trail.points) >= 2:
-            self._row(f"world/{m}/trail", rr.LineStrips2D, strips=trail.points[None].copy())
+        if trail.add(float(q[0]), float(q[1])) or m in self._seeded:
+            self._seeded.discard(m)  # (a seeded trail is drawn with the first state)
+            self._draw_trail(m, trail)
+
+    def _draw_trail(self, m: str, trail: Trail) -> None:
+        """The trail's full pieces not drawn yet, for good, and its current piece."""
+        for index, points in trail.take_done():
+            self._trail_piece(m, index, points)
+        if len(trail.points) >= 2:
+            self._trail_piece(m, trail.index, trail.points.copy())
+
+    def _trail_piece(self, m: str, index: int, points: np.ndarray) -> None:
+        path = f"world/{m}/trail/{index}"
+        if path not in self._rows:  # a new piece: its style, once
+            self._log(path, self._trail_style(m), static=True)
+        self._row(path, rr.LineStrips2D, strips=points[None])
 
     def _on_telemetry(self, msg: Telemetry) -> None:
         m = msg.module

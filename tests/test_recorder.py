@@ -156,7 +156,7 @@ def test_expected_entities_on_both_timelines(recording: tuple[Path, RerunLog]) -
         expected += [f"/world/{m}/{part}" for part in
                      ("front", "rear", "joint", "couplers", "beacons")]
     for m in ("m2", "m3"):
-        expected += [f"/world/{m}/{part}" for part in ("trail", "target", "rays", "estimate")]
+        expected += [f"/world/{m}/{part}" for part in ("trail/0", "target", "rays", "estimate")]
         expected += [f"/plots/{m}/{sig}" for sig, _ in SIGNALS]
     missing = [e for e in expected if e not in ents]
     assert not missing, f"missing entities: {missing}"
@@ -191,7 +191,7 @@ def test_trail_accumulates_and_parked_module_is_drawn_once(
     recording: tuple[Path, RerunLog],
 ) -> None:
     path, _ = recording
-    strips = column(path, "/world/m2/trail", "LineStrips2D:strips")
+    strips = column(path, "/world/m2/trail/0", "LineStrips2D:strips")
     lengths = [len(s[0]) for s in strips]
     assert lengths == sorted(lengths) and lengths[-1] > 2
     # m1 holds still: its outline is logged once, not every step
@@ -256,13 +256,20 @@ def test_bad_connect_url_names_the_option(tmp_path: Path) -> None:
                  connect="rerun+http://127.0.0.1:9876/proxy")
 
 
-def test_trail_thins_but_keeps_its_ends() -> None:
-    trail = Trail(spacing=0.01, cap=10)
+def test_trail_comes_in_pieces_that_join_and_together_are_the_path() -> None:
+    trail = Trail(spacing=0.01, piece=10)
     assert trail.add(0.0, 0.0) and not trail.add(0.005, 0.0)  # too close: not added
     for i in range(1, 100):
         trail.add(0.02 * i, 0.0)
-    assert 2 <= len(trail.points) <= 10
-    assert tuple(trail.points[0]) == (0.0, 0.0) and tuple(trail.points[-1]) == (0.02 * 99, 0.0)
+    pieces = trail.take_done()
+    assert [k for k, _ in pieces] == list(range(len(pieces))) and trail.index == len(pieces)
+    assert all(len(p) == 10 for _, p in pieces) and 2 <= len(trail.points) <= 10
+    for (_, a), (_, b) in zip(pieces, [*pieces[1:], (0, trail.points)], strict=True):
+        assert tuple(b[0]) == tuple(a[-1])  # each piece starts where the last one ended
+    path = np.concatenate([pieces[0][1]] + [p[1:] for _, p in pieces[1:]] + [trail.points[1:]])
+    assert np.allclose(path[:, 0], 0.02 * np.arange(100)) and not trail.take_done()
+    with pytest.raises(ValueError, match="at least 2 points"):
+        Trail(piece=1)
 
 
 def test_event_lines_do_not_repeat_sender_or_kind() -> None:

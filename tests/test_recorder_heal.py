@@ -431,7 +431,7 @@ def test_a_killed_recorder_is_repaired_and_a_resumed_one_continues_the_recording
     assert any(s[0] == "blueprint" for s in b["stores"])
     assert {"/world/grid", "/config", "/world/m2/front"} <= b["static"]  # usable alone
     # m2's trail after the gap starts where m2 started: taken from the first table
-    trail = first_row(rec1, "/world/m2/trail", "LineStrips2D:strips")[0]
+    trail = first_row(rec1, "/world/m2/trail/0", "LineStrips2D:strips")[0]
     assert trail[0] == pytest.approx([-0.8, 0.4])
     resumed_at = min(b["steps"])
     assert b["texts"]["/events/recorder"] == [(resumed_at, f"recorder resumed at step "
