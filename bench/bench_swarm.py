@@ -6,7 +6,7 @@ lockstep steps and takes the coordinator's own wall time of its step loop. The r
 stand-in (a liveliness token held by this script: no Rerun) unless ``--recorder`` asks for the
 real one, then both are measured. In the same run, the floor: the bare zenoh round trip
 between two processes over the same topology (this script as the hub router, a client process
-echoing), polled with the same FIFO channels and back-off as the swarm processes. The ratio
+echoing), waited for as the swarm processes wait: FIFO channels and a doorbell. The ratio
 is (wall time per lockstep step) / (one round trip): how many bare round trips a step costs.
 
     python bench/bench_swarm.py [--steps 600] [--sizes 3,8,16] [--recorder]
@@ -41,7 +41,7 @@ from artpark_protocol.launch import (  # noqa: E402
     RecorderLaunch,
 )
 from artpark_protocol.messages import Event, RunResult, Tick, decode, encode  # noqa: E402
-from artpark_protocol.runtime import Backoff  # noqa: E402
+from artpark_protocol.runtime import Backoff, Doorbell  # noqa: E402
 from artpark_protocol.transport import open_session  # noqa: E402
 from artpark_swarm.supervisor import make_secrets, start_child, stop_children  # noqa: E402
 
@@ -157,7 +157,9 @@ def pong(endpoint: str) -> int:
         sub = s.declare_subscriber("bench/ping", zenoh.handlers.FifoChannel(1024))
         pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK)
         token = s.liveliness().declare_token("bench/alive/pong")
-        backoff = Backoff()
+        bell = Doorbell()
+        s.declare_subscriber("bench/ping", bell.ring)
+        backoff = Backoff(bell=bell)
         while not stop_flag["stop"]:
             sample = sub.try_recv()
             if sample is None:
@@ -180,6 +182,8 @@ def round_trip(n: int, tmp: Path) -> dict[str, float]:
         alive = s.liveliness().declare_subscriber("bench/alive/pong",
                                                   zenoh.handlers.FifoChannel(16), history=True)
         sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(1024))
+        bell = Doorbell()
+        s.declare_subscriber("bench/pong", bell.ring)
         pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
         proc = start([str(Path(__file__).resolve()), "--pong", endpoint], tmp / "pong.log")
         try:
@@ -188,7 +192,7 @@ def round_trip(n: int, tmp: Path) -> dict[str, float]:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the echo process did not come up")
                 time.sleep(0.01)
-            backoff = Backoff()
+            backoff = Backoff(bell=bell)
             times = []
             for i in range(n + 100):
                 t0 = time.perf_counter()
@@ -222,7 +226,7 @@ def main() -> int:
             for real in ([False, True] if args.recorder else [False]):
                 rows.append((n, real, lockstep(n, args.steps, tmp, real)))
     floor = rtt["median"]
-    print(f"bare zenoh round trip (hub <-> client process, FIFO + try_recv polling): "
+    print(f"bare zenoh round trip (hub <-> client process, FIFO + doorbell): "
           f"median {floor * 1e6:.0f} us, mean {rtt['mean'] * 1e6:.0f} us "
           f"({args.round_trips} round trips)")
     print(f"cpus: {os.cpu_count()}, load average at the end: "
