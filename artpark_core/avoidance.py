@@ -94,18 +94,23 @@ def cover_centres(q: np.ndarray, params: RobotParams) -> np.ndarray:
 def cover_jacobians(q: np.ndarray, params: RobotParams) -> np.ndarray:
     """∂ċ/∂u of both circle centres for one state q (4,): (2, 2, 2) — body, xy, (v, ω).
 
-    ψ̇ = (v sin φ + l2 ω)/D (eq. 3, D = l2 + l1 cos φ) and ψ̇r = ψ̇ − ω; ė(θ) = θ̇·e⊥(θ)."""
-    x, y, psi, phi = (float(c) for c in np.asarray(q, dtype=float))
+    ψ̇ = (v sin φ + l2 ω)/D (eq. 3, D = l2 + l1 cos φ) and ψ̇r = ψ̇ − ω; ė(θ) = θ̇·e⊥(θ).
+    In plain floats: it is computed for one state at every step."""
+    _, _, psi, phi = (float(c) for c in q)
     a_f, a_r, _ = cover(params)
-    d = params.l2 + params.l1 * np.cos(phi)
-    dpsi = np.array([np.sin(phi) / d, params.l2 / d])  # ψ̇ = dpsi · u
-    dpsr = dpsi - np.array([0.0, 1.0])
-    e, n = _unit(psi), np.array([-np.sin(psi), np.cos(psi)])
-    nr = np.array([-np.sin(psi - phi), np.cos(psi - phi)])
-    v_part = np.outer(e, [1.0, 0.0])
-    j_f = v_part + a_f * np.outer(n, dpsi)
-    j_r = v_part - params.l1 * np.outer(n, dpsi) - (params.l2 - a_r) * np.outer(nr, dpsr)
-    return np.stack([j_f, j_r])
+    l1, k = params.l1, params.l2 - a_r
+    d = params.l2 + l1 * math.cos(phi)
+    pv, pw = math.sin(phi) / d, params.l2 / d  # ψ̇ = pv·v + pw·ω; ψ̇r = pv·v + (pw − 1)·ω
+    c, s = math.cos(psi), math.sin(psi)
+    cr, sr = math.cos(psi - phi), math.sin(psi - phi)
+    # front: ċf = e·v + a_f·n·ψ̇; rear: ċr = e·v − l1·n·ψ̇ − k·nr·ψ̇r, with e = (c, s),
+    # n = (−s, c), nr = (−sr, cr)
+    return np.array([
+        [[c - a_f * s * pv, -a_f * s * pw],
+         [s + a_f * c * pv, a_f * c * pw]],
+        [[c + (l1 * s + k * sr) * pv, l1 * s * pw + k * sr * (pw - 1.0)],
+         [s - (l1 * c + k * cr) * pv, -l1 * c * pw - k * cr * (pw - 1.0)]],
+    ])
 
 
 def barrier_constraints(q: np.ndarray, params: RobotParams, others: np.ndarray,
@@ -185,6 +190,17 @@ def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarr
     else:
         best = int(np.lexsort((cost, viol))[0])
     return z[best], float(viol[best])
+
+
+def box_redundant(a: np.ndarray, b: np.ndarray, bounded: np.ndarray) -> np.ndarray:
+    """Which rows of a z ≥ b (a (M, 2), z in units of the limits) every z of the box
+    |z_i| ≤ 1 satisfies — min over the box of a·z is −Σ|a_i| ≥ b — so that, with both axes
+    bounded, the QP's feasible set and optimum are the same without them (M,) bool. Far
+    neighbours give such rows (b = −γh, h up to :data:`ACTIVE_RANGE`); dropping them keeps
+    :func:`solve_qp2`'s O(M²) search small."""
+    if not np.all(bounded):
+        return np.zeros(len(b), dtype=bool)
+    return b <= -np.abs(a).sum(axis=1)
 
 
 def box_rows(bounded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -354,8 +370,10 @@ class Avoider:
             # keep the filter's model true by not pushing
             box_a = np.vstack([box_a, [0.0, -np.sign(float(q[3]))]])
             box_b = np.append(box_b, 0.0)
-        a_z = np.vstack([a * self.scale[None, :], box_a])
-        b_z = np.concatenate([b, box_b])
+        a_s = a * self.scale[None, :]
+        keep = ~box_redundant(a_s, b, self.bounded)
+        a_z = np.vstack([a_s[keep], box_a])
+        b_z = np.concatenate([b[keep], box_b])
         z_nom = u_nom / self.scale
         z, _ = solve_qp2(z_nom, a_z, b_z)
         u = z * self.scale

@@ -14,6 +14,8 @@ from hypothesis import strategies as st
 from artpark_core.avoidance import (
     Avoider,
     barrier_constraints,
+    box_redundant,
+    box_rows,
     cover,
     cover_centres,
     cover_jacobians,
@@ -201,3 +203,24 @@ def test_the_coupling_with_the_leader_is_exempt_but_not_its_front_body() -> None
     beside = np.array([-0.03, -0.2, math.pi / 2, 0.0])  # facing the leader's front body
     hit = av.command(beside, np.array([0.3, 0.0]), leader[None], [P], [0], partner=0)
     assert hit.u[0] < 0.3
+
+
+@given(st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-3, 0.3)), min_size=1,
+                max_size=8), st.floats(-2, 2), st.floats(-2, 2))
+@settings(max_examples=120, deadline=None)
+def test_rows_the_box_satisfies_change_nothing(rows: list[tuple[float, float, float]],
+                                               zx: float, zy: float) -> None:
+    """Within the limits' box, dropping the rows every point of the box satisfies leaves the
+    QP's answer as it was (whenever that answer is feasible)."""
+    a = np.array([[r[0], r[1]] for r in rows])
+    b = np.array([r[2] for r in rows])
+    box_a, box_b = box_rows(np.array([True, True]))
+    z_nom = np.array([zx, zy])
+    full, viol = solve_qp2(z_nom, np.vstack([a, box_a]), np.concatenate([b, box_b]))
+    drop = box_redundant(a, b, np.array([True, True]))
+    corners = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
+    assert np.all(corners[:, None, :] @ a[drop].T[None] >= b[drop] - 1e-12)  # box: satisfied
+    kept, _ = solve_qp2(z_nom, np.vstack([a[~drop], box_a]), np.concatenate([b[~drop], box_b]))
+    if viol <= 1e-9:
+        assert np.allclose(kept, full, atol=1e-9)
+    assert not box_redundant(a, b, np.array([True, False])).any()  # one axis free: keep all
