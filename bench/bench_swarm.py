@@ -3,7 +3,8 @@
 One run prints one table. For 3, 8 and 16 modules it starts the real coordinator (the hub) and
 one real module process each (beacon feedback, docking controller), runs a fixed number of
 lockstep steps and takes the coordinator's own wall time of its step loop. The recorder is a
-stand-in (a liveliness token held by this script: no Rerun) unless ``--recorder`` asks for the
+stand-in (a liveliness token held by this script, which also sends the recorder's progress at
+every tick: no Rerun) unless ``--recorder`` asks for the
 real one, then both are measured. In the same run, the floor: the bare zenoh round trip
 between two processes over the same topology (this script as the hub router, a client process
 echoing), waited for as the swarm processes wait: FIFO channels and a doorbell. The ratio
@@ -40,7 +41,7 @@ from artpark_protocol.launch import (  # noqa: E402
     ModuleLaunch,
     RecorderLaunch,
 )
-from artpark_protocol.messages import Event, RunResult, Tick, decode, encode  # noqa: E402
+from artpark_protocol.messages import Event, Progress, RunResult, Tick, decode, encode  # noqa: E402
 from artpark_protocol.runtime import Backoff, Doorbell  # noqa: E402
 from artpark_protocol.transport import open_session  # noqa: E402
 from artpark_swarm.supervisor import make_secrets, start_child, stop_children  # noqa: E402
@@ -114,16 +115,22 @@ def lockstep(n: int, steps: int, tmp: Path, real_recorder: bool) -> dict[str, fl
                 children.append(start_child(RecorderLaunch(
                     config=cfg_path, rrd=run_dir / "rec.rrd", credentials=secrets.of(RECORDER)),
                     run_dir))
-            else:  # a stand-in: the coordinator waits for the recorder's token only
+            else:  # a stand-in: its token, and its progress at every tick (no Rerun)
+                clock = s.declare_subscriber(keys.clock, zenoh.handlers.FifoChannel(1 << 14))
+                progress = s.declare_publisher(keys.progress)
                 token = s.liveliness().declare_token(keys.alive(RECORDER))
             children += [start_child(ModuleLaunch(config=cfg_path, module=m,
                                                   credentials=secrets.of(m)), run_dir)
                          for m in config.module_ids]
             deadline = time.monotonic() + 600
             while done is None and children[0].alive() and time.monotonic() < deadline:
+                while not real_recorder and (tick := clock.try_recv()) is not None:
+                    t = decode(str(tick.key_expr), tick.payload.to_bytes())
+                    progress.put(encode(Progress(swarm=config.swarm, module=RECORDER,
+                                                 step=t.step, sim_time=t.sim_time)))
                 sample = events.try_recv()
                 if sample is None:
-                    time.sleep(0.005)
+                    time.sleep(0.0005 if not real_recorder else 0.005)
                     continue
                 msg = decode(str(sample.key_expr), sample.payload.to_bytes())
                 if isinstance(msg, Event) and msg.kind == "done":
