@@ -246,3 +246,44 @@ def test_a_native_file_cannot_switch_multicast_scouting_on(tmp_path):
     f.write_text(json.dumps({"scouting": {"multicast": {"enabled": True}}}))
     c = zenoh_config(ZenohSettings(json5=f))
     assert json.loads(c.get_json("scouting/multicast/enabled")) is False
+
+
+def test_a_doorbell_rings_for_each_sample_and_the_sample_waits_in_its_channel() -> None:
+    """Real zenoh on loopback: a hub and a client. The bell's callback subscriber is not kept
+    by the caller (the processes do not keep it either): it must still ring."""
+    import gc
+    import socket
+    import time
+
+    import zenoh
+
+    from artpark_protocol.runtime import Backoff, Doorbell
+    from artpark_protocol.transport import open_session
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+    with open_session(z, hub=True) as hub, open_session(z) as client:
+        channel = hub.declare_subscriber("t/bell", zenoh.handlers.FifoChannel(16))
+        bell = Doorbell()
+        hub.declare_subscriber("t/bell", bell.ring)
+        gc.collect()
+        assert not bell.wait(0.05)  # nothing sent: it times out
+        pub = client.declare_publisher("t/bell")
+        deadline = time.monotonic() + 10.0
+        while not bell.wait(0.05):  # until the client knows of the hub's subscriptions
+            assert time.monotonic() < deadline, "no ring within 10 s"
+            pub.put(b"warm-up")
+        time.sleep(0.1)
+        while channel.try_recv() is not None:
+            pass
+        bell.wait(0.0)
+        for i in range(3):
+            pub.put(b"x%d" % i)
+            assert bell.wait(5.0)
+            backoff, sample = Backoff(bell=bell, idle=5.0), channel.try_recv()
+            while sample is None:  # the ring may come a moment before the sample
+                backoff.wait()
+                sample = channel.try_recv()
+            assert sample.payload.to_bytes() == b"x%d" % i
