@@ -47,7 +47,7 @@ Per-step drawings are queued, not logged one by one: a module's states are drawn
 (:func:`recorder.geometry.drawings`, vectorised) and every entity's rows go out with
 ``send_columns`` (:mod:`recorder.columns`) when 64 are queued or at a flush — the same rows at
 the same times as a ``log`` per step, at a fraction of the cost (measured at 16 modules: the
-recorder's CPU fell from 17 to 6 ms a step). With a viewer watching (``spawn``/``connect``)
+recorder's CPU fell from 13 to 5 ms a step). With a viewer watching (``spawn``/``connect``)
 each step goes out at once.
 
 Nothing here opens a network socket unless asked: ``spawn=True`` starts a native viewer bound to
