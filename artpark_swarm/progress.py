@@ -162,26 +162,19 @@ class Listener:
         self.token = self.session.liveliness().declare_token(self.keys.alive(LAUNCHER))
 
     def drain(self, progress: Progress, limit: int = 2000) -> list[str]:
-        """Feed what arrived to ``progress``: the lines worth printing. Every coordinator event
-        is taken; of the rest (states, telemetry, the chain: the table shows the latest) only
-        the newest payload of each key, so the launcher decodes a few per module per drain
-        however fast the swarm steps."""
+        """Feed what arrived to ``progress``: the lines worth printing."""
         lines: list[str] = []
-        latest: dict[str, bytes] = {}
-        for sub, events in ((self.events, True), (self.chatter, False)):
+        for sub, skip_events in ((self.events, False), (self.chatter, True)):
             for _ in range(limit):
                 s = sub.try_recv()
                 if s is None:
                     break
                 key = str(s.key_expr)
-                if events:
-                    if line := progress.take(key, s.payload.to_bytes()):
-                        lines.append(line)
-                elif key != self.keys.coordinator_event:  # (seen through the FIFO)
-                    latest[key] = s.payload.to_bytes()
-        for key, payload in latest.items():
-            if line := progress.take(key, payload):
-                lines.append(line)
+                if skip_events and key == self.keys.coordinator_event:
+                    continue  # seen through the FIFO
+                line = progress.take(key, s.payload.to_bytes())
+                if line:
+                    lines.append(line)
         return lines
 
     def close(self) -> None:
