@@ -286,6 +286,8 @@ class Avoider:
         self.scale = np.array([lim.v_max if lim.v_max is not None else 1.0,
                                lim.omega_max if lim.omega_max is not None else 1.0])
         self.bounded = np.array([lim.v_max is not None, lim.omega_max is not None])
+        self.box = box_rows(self.bounded)
+        """the limits as QP rows (:func:`box_rows`), made once: they do not change"""
         self.blocked_for = 0.0
         """[s] how long the nominal command has been held back by a higher-priority module"""
         self.backoff_left = 0.0
@@ -363,7 +365,7 @@ class Avoider:
                 u_nom = np.array([v, 3.0 * (phi_goal - float(q[3]))])
         a, b, h, owner = barrier_constraints(q, self.params, others, others_params, s.margin,
                                              s.gamma, partner=partner)
-        box_a, box_b = box_rows(self.bounded)
+        box_a, box_b = self.box
         phi_max = self.params.limits.phi_max
         if phi_max is not None and abs(float(q[3])) >= phi_max - 1e-6:
             # at the joint stop the plant ignores ω pushing further (eq. 3 then sees ω = 0):
