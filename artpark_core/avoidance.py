@@ -168,7 +168,7 @@ def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarr
         return z_nom.copy(), max(nominal, 0.0) if m else 0.0
     cands = [z_nom]
     norms = np.einsum("ij,ij->i", a, a)
-    ok = norms > 1e-18
+    ok = norms > 0.0  # any row that constrains at all: a tiny one projects far, harmlessly
     if ok.any():
         t = (b[ok] - a[ok] @ z_nom) / norms[ok]
         cands.extend(z_nom + t[:, None] * a[ok])
