@@ -29,10 +29,13 @@ kind                      rule
                           ``dock`` task has a leader and no other task has one, event kinds are
                           those of their sender, ``done`` carries a valid result of its step,
                           ``collision`` a valid record (its ``where`` a finite [x, y]),
-                          a chain's links follow its order, the controller is the config's
+                          a chain's links follow its order, the controller is the config's,
+                          a tick carries one state of a module at most (each checked as a
+                          state)
 ``stale_step``            a tick at or before the last one the receiver stepped
 ``future_step``           a tick more than one step ahead of the last one stepped; any other
-                          message more than one step ahead of the receiver's clock
+                          message more than one step ahead of the receiver's clock; a state
+                          carried by a tick not of an earlier step
 ``implausible_motion``    P moved farther than the module's top speed allows since its last
                           accepted state (φ: its top joint rate)
 ========================  =========================================================================
@@ -175,7 +178,9 @@ def check(msg: Header, b: Bounds) -> None:
         _chain(msg, b)
     elif isinstance(msg, Resume | Status):
         _resume(msg, b)
-    elif not isinstance(msg, Tick | Progress):
+    elif isinstance(msg, Tick):
+        _tick(msg, b)
+    elif not isinstance(msg, Progress):
         raise Rejected(INCONSISTENT, f"no rules for a {type(msg).__name__}")
 
 
@@ -235,6 +240,20 @@ def _state(msg: ModuleState, b: Bounds) -> None:
     if msg.phase in ("docking", "staging", "waiting") and msg.leader is None:
         raise Rejected(INCONSISTENT, f"{_who(msg)}: {msg.phase} without a leader")
     _pose(msg.q, b, me, msg.sim_time, msg)
+
+
+def _tick(msg: Tick, b: Bounds) -> None:
+    """The states a Tick carries: each a state that makes sense, of a step before the tick's,
+    one per module at most."""
+    seen: set[str] = set()
+    for st in msg.states:
+        _header(st, b)
+        _state(st, b)
+        if st.step >= msg.step:
+            raise Rejected(FUTURE, f"{_who(msg)}: carries a state of step {st.step}")
+        if st.module in seen:
+            raise Rejected(INCONSISTENT, f"{_who(msg)}: two states of {st.module}")
+        seen.add(st.module)
 
 
 def _number(value: float, bound: float, what: str, msg: Header) -> None:

@@ -42,7 +42,7 @@ from artpark_core.estimation import DEFAULT_ESTIMATOR, ESTIMATORS
 from artpark_core.robot import ParamError, RobotParams
 from artpark_core.scatter import ScatterError, scatter_poses
 from artpark_protocol.errors import UserError
-from artpark_protocol.ids import ID_PATTERN, RESERVED
+from artpark_protocol.ids import ID_PATTERN, MAX_MODULES, RESERVED
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -59,8 +59,6 @@ MAX_WAIT = 86_400.0
 (a u64); one day keeps every timer a plain number."""
 REALTIME_RANGE = (1e-3, 1e3)
 """sim.realtime is 0 (lockstep) or in this range (F x wall clock)."""
-MAX_MODULES = 64
-"""Modules in one swarm: each is an OS process of ~60 MB."""
 MAX_CONFIG_BYTES = 1 << 20
 """A config file is read only up to this size (the shipped ones are ~1 kB)."""
 

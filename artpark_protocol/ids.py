@@ -13,6 +13,9 @@ LAUNCHER = "launcher"
 RESERVED = (COORDINATOR, RECORDER, LAUNCHER)
 """Ids of the processes that are not modules; no module may take one."""
 
+MAX_MODULES = 64
+"""Modules in one swarm: each is an OS process of ~60 MB (a Tick carries one state of each)."""
+
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 """Swarm names and module ids: one plain key chunk (no '/', '*', '$', '?', '#')."""
 

@@ -22,7 +22,7 @@ from pydantic import (
 )
 
 from artpark_protocol import keys
-from artpark_protocol.ids import ID_PATTERN
+from artpark_protocol.ids import ID_PATTERN, MAX_MODULES
 
 # ---------------------------------------------------------------------------------------------
 # NaN-tolerant floats: NaN <-> JSON null
@@ -158,10 +158,6 @@ class Header(_Strict):
     sim_time: float = Field(ge=0, allow_inf_nan=False)
 
 
-class Tick(Header):
-    """Coordinator → all: start step ``step`` at ``sim_time``."""
-
-
 class Progress(Header):
     """Recorder → coordinator, at every tick it takes: ``step`` is that tick's — every
     message of the steps before it is in the recording (handed to Rerun, on disk with the
@@ -179,6 +175,20 @@ class ModuleState(Header):
     phase: Phase
     leader: Id | None = None
     docked_to: Id | None = None
+
+
+class Tick(Header):
+    """Coordinator → all: start step ``step`` at ``sim_time``.
+
+    ``states``: the latest state of every module the coordinator has counted (checked and
+    passed by its gate, DESIGN §5), at most one each, in the config's order — in lockstep
+    exactly the states of step ``step`` − 1 of every live module, and a lost module's last.
+    This is how a module hears of the others: one message a step instead of one from each,
+    and always the same states whatever order the bus delivers them in (the run is
+    deterministic by construction)."""
+
+    states: Annotated[list[ModuleState], Field(max_length=MAX_MODULES)] = Field(
+        default_factory=list)
 
 
 class TruthView(_Strict):

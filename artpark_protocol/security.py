@@ -12,8 +12,9 @@ exactly what it needs, everything else is denied:
 ==============  =========================================  =================================
 role (user)     may publish (put) / declare a token        may subscribe to / receive
 ==============  =========================================  =================================
-module ``X``    ``module/X/**`` / ``alive/X``               ``clock``, ``coordinator/**``,
-                                                            ``module/*/state``,
+module ``X``    ``module/X/**`` / ``alive/X``               ``clock`` (which carries the
+                                                            others' states),
+                                                            ``coordinator/**``,
                                                             ``alive/coordinator``
                 query ``coordinator/resume/X``;             queries on ``module/X/status``
                 serve ``module/X/status``
@@ -106,7 +107,7 @@ would leave a member at all."""
 def acl_config(keys: KeySpace, modules: list[str]) -> dict[str, Any]:
     """zenoh's ``access_control`` section for swarm ``keys.swarm`` with these modules (the table
     of the module docstring); default deny."""
-    module_reads = [keys.clock, keys.coordinator_all, keys.states, keys.alive(COORDINATOR)]
+    module_reads = [keys.clock, keys.coordinator_all, keys.alive(COORDINATOR)]
     rules = [
         _rule("read-all", [keys.all], READ_MESSAGES, "ingress"),
         _rule("deliver-all", [keys.all], DELIVER_MESSAGES, "egress"),

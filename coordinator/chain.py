@@ -425,6 +425,11 @@ class ChainBuilder:
                               data={"module": module, "kind": kind}))
         return actions
 
+    def latest(self, k: int) -> list[ModuleState]:
+        """The latest counted state before step ``k`` of every module (a lost one's last), in
+        the config's order: what Tick ``k`` carries."""
+        return [s for m in self._ids if (s := self.last.get(m)) is not None and s.step < k]
+
     def step(self, k: int, t: float, states: dict[str, ModuleState]) -> list[Action]:
         """The states of step ``k`` (every live module) → what to publish before Tick k + 1."""
         self.last.update(states)

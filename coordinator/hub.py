@@ -85,8 +85,10 @@ class Hub:
         self.pub_event.put(encode(Event(**self.header(k), kind=kind, text=text,
                                         data=data or {})))
 
-    def tick(self, k: int) -> None:
-        self.pub_clock.put(encode(Tick(**self.header(k))))
+    def tick(self, k: int, states: list[ModuleState]) -> None:
+        """Tick ``k``, carrying ``states`` (the latest counted of every module: how the
+        modules hear of each other)."""
+        self.pub_clock.put(encode(Tick(**self.header(k), states=states)))
 
     def assign(self, k: int, module: str, task: Task, leader: str | None,
                pose: list[float] | None = None, rank: int = 0) -> None:

@@ -332,7 +332,7 @@ class Coordinator:
                     self.hub.serve_resume(k, builder.last, builder.order)
                     time.sleep(min(delay, PACE_SLICE))  # a signal is seen within a slice
             got, self.prefill = self.prefill, {}
-            self.hub.tick(k)
+            self.hub.tick(k, builder.latest(k))
             deadline = time.monotonic() + sim.step_timeout
             while not self.stop:
                 self.hub.drain_states(k, got, builder.last)

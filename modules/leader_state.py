@@ -1,138 +1,67 @@
-"""The latest states of the other modules, as a module process receives them.
+"""The latest states of the other modules, as a module process hears of them.
 
-Two ways in, one set of checks. The current leader's states are decoded as they arrive (garbage
-is dropped at once): the camera needs them every step. Every other module's are kept raw, a
-few each, and decoded lazily — only when asked (:meth:`StateCache.others_at_or_before`, or when
-that module becomes the leader), only the payloads that came since the last ask (in lockstep
-one per module: its newest) — so a module's loop stays cheap however many modules the swarm
-has. A decoded state is checked for sense (:func:`artpark_protocol.checks.check`: finite,
-within reach of the module's start, ...), must come after the last one taken from that module
-(one state per step, in order) and may be at most one step ahead of the module's own clock
-(:attr:`StateCache.now`) when it is decoded: a forged state can neither poison the sensors with
-NaN nor push the real ones out of the cache. The module's own states (``me``), which the bus
-echoes back, are not kept.
+They come with the clock: Tick k carries the latest state of every module that the coordinator
+counted before step k (:class:`~artpark_protocol.messages.Tick`) — in lockstep exactly every
+live module's state of step k − 1. The Tick has been checked as a whole before it is stepped
+(:func:`artpark_protocol.checks.checked`: each state it carries makes sense, is of an earlier
+step, one per module), and the coordinator counted each state only once it passed its own gate
+(its motion is plausible), so a forged state on a module's key never reaches another module's
+sensors. A module therefore senses the same neighbours in every run of the same config
+whatever order the bus delivered the states in. Its own state, which the Tick carries too, is
+not kept.
 """
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Callable
+from collections.abc import Iterable
 
 import numpy as np
 
-from artpark_protocol.checks import STALE, UNKNOWN_ID, Bounds, check_not_ahead, checked
-from artpark_protocol.keys import KeySpace
-from artpark_protocol.messages import ModuleState, Rejected
-
-
-def _latest(taken: deque[ModuleState], step: int) -> ModuleState | None:
-    """The state of the latest step <= ``step`` among ``taken`` (None: none)."""
-    best = None
-    for msg in taken:
-        if msg.step <= step and (best is None or msg.step > best.step):
-            best = msg
-    return best
+from artpark_protocol.messages import ModuleState
 
 
 class StateCache:
-    """Recent states of every module of ``modules`` but ``me``; ``dropped(key, error)`` hears of
-    each payload that is dropped (unknown module, undecodable, senseless for ``bounds``)."""
+    """The latest state of every module of ``modules`` but ``me``, as the Ticks brought them,
+    and which of them is the leader."""
 
-    def __init__(self, keys: KeySpace, modules: list[str],
-                 dropped: Callable[[str, ValueError], None], bounds: Bounds,
-                 depth: int = 4, *, me: str | None = None) -> None:
-        self.keys = keys
-        self.dropped = dropped
-        self.bounds = bounds
+    def __init__(self, modules: list[str], *, me: str | None = None) -> None:
         self.me = me
+        self.order = [m for m in modules if m != me]
         self.leader: str | None = None
-        self.now = -1
-        """the last step the module stepped (−1: none yet)"""
-        self.raw: dict[str, deque[bytes]] = {m: deque(maxlen=depth) for m in modules if m != me}
-        """payloads not decoded yet, per module, oldest first"""
-        self.taken: dict[str, deque[ModuleState]] = {m: deque(maxlen=depth) for m in self.raw}
-        """decoded and checked states, per module, in step order"""
+        self.newest: dict[str, ModuleState] = {}
+        """the latest state taken of each module"""
 
-    @property
-    def states(self) -> deque[ModuleState]:
-        """The leader's checked states, in step order (empty without a leader)."""
-        return self.taken[self.leader] if self.leader in self.taken else deque()
-
-    def _decode(self, module: str, payload: bytes) -> None:
-        key = self.keys.state(module)
-        taken = self.taken[module]
-        try:
-            msg = checked(key, payload, self.bounds)
-            assert isinstance(msg, ModuleState)
-            check_not_ahead(msg, self.now)
-            if taken and msg.step <= taken[-1].step:
-                raise Rejected(STALE, f"state of step {msg.step} after one of step "
-                                      f"{taken[-1].step}")
-        except ValueError as exc:
-            self.dropped(key, exc)
-            return
-        taken.append(msg)
-
-    def _settle(self, module: str) -> None:
-        """Decode what came from ``module`` since the last time, oldest first."""
-        raw = self.raw[module]
-        while raw:
-            self._decode(module, raw.popleft())
-
-    def add(self, module: str, payload: bytes) -> None:
-        """One state payload published on ``module``'s state key."""
-        if module == self.me:
-            return  # its own state, echoed by the bus
-        if module not in self.raw:
-            self.dropped(self.keys.state(module),
-                         Rejected(UNKNOWN_ID, f"unknown module {module!r}"))
-        elif module == self.leader:
-            self._decode(module, payload)
-        else:
-            self.raw[module].append(payload)
+    def take(self, states: Iterable[ModuleState]) -> None:
+        """The states a checked Tick carries: each replaces an older one of its module."""
+        for st in states:
+            m = st.module
+            if m == self.me or m not in self.order:
+                continue
+            old = self.newest.get(m)
+            if old is None or st.step > old.step:
+                self.newest[m] = st
 
     def follow(self, leader: str | None) -> None:
-        """Switch to a new leader: decode what is known of it."""
-        if leader == self.leader:
-            return
+        """Switch to a new leader (None: none)."""
         self.leader = leader
-        if leader is not None and leader in self.raw:
-            self._settle(leader)
 
     def at_or_before(self, step: int) -> np.ndarray | None:
-        """The leader's truth q (4,) at the latest step <= ``step`` (None: none known)."""
-        best = _latest(self.states, step)
-        return None if best is None else np.asarray(best.q, dtype=float)
+        """The leader's truth q (4,) [x, y, ψ, φ] at its latest step <= ``step`` (None: none
+        known, or no leader)."""
+        st = self.newest.get(self.leader) if self.leader is not None else None
+        return None if st is None or st.step > step else np.asarray(st.q, dtype=float)
 
     def others_at_or_before(self, step: int) -> dict[str, np.ndarray]:
-        """Every other module's truth q (4,) [x, y, ψ, φ] (world) at its latest checked step
-        <= ``step``, by module id in the config's order; the leader included, ``me`` not, a
-        module of which nothing is known yet left out. Decodes the payloads that came since the
-        last call (:meth:`add` kept them raw), with the leader's checks; what fails is
-        ``dropped``."""
+        """Every other module's truth q (4,) (world) at its latest step <= ``step``, by module
+        id in the config's order; the leader included, ``me`` not, a module of which nothing is
+        known yet left out."""
         return {m.module: np.asarray(m.q, dtype=float) for m in self.latest(step)}
 
-    def late(self, step: int, everyone: bool) -> list[str]:
-        """The modules whose state of ``step`` is due but not here yet: their latest checked
-        state is of ``step`` − 1, so they were stepping then (in lockstep the clock moves on
-        only once every live module's state of ``step`` is out: it is on its way). Only the
-        leader unless ``everyone``. Decodes what came since the last call, as :meth:`latest`."""
-        modules = self.taken if everyone else [m for m in (self.leader,) if m in self.taken]
-        out = []
-        for module in modules:
-            self._settle(module)
-            taken = self.taken[module]
-            if taken and taken[-1].step == step - 1:
-                out.append(module)
-        return out
-
     def latest(self, step: int) -> list[ModuleState]:
-        """Every other module's latest checked state at or before ``step``, in the config's
-        order (what :meth:`others_at_or_before` reads the poses from)."""
+        """Every other module's latest state at or before ``step``, in the config's order."""
         out = []
-        for module, taken in self.taken.items():
-            self._settle(module)
-            best = _latest(taken, step)
-            if best is not None:
-                out.append(best)
+        for m in self.order:
+            st = self.newest.get(m)
+            if st is not None and st.step <= step:
+                out.append(st)
         return out

@@ -1,20 +1,19 @@
 """A module process: its world side and robot side on the swarm bus.
 
-Subscribes (FIFO channels, polled in the main loop, never in a callback): ``clock``,
-``coordinator/**`` (its assignment, coordinator events) and ``module/*/state`` (its leader's
-decoded on arrival, the others' only when the world side needs them — the camera is on and
-occlusion simulated — :class:`~modules.leader_state.StateCache`). Every message is checked for
-sense (:mod:`artpark_protocol.checks`) before it is used: only the next Tick is stepped, nothing
-more than one step ahead of its own clock is taken, an assignment it cannot follow is refused
-(:meth:`~modules.robot.RobotSide.assign`); what fails is counted, logged once per kind and
-dropped. On each Tick k it first drains the other channels — whatever arrived before the Tick
-is already queued there — then steps with its leader's and the other modules' states of step
-k − 1 (lockstep: the coordinator sent Tick k only after every state of step k − 1, and the hub
-forwards in order):
+Subscribes (FIFO channels, polled in the main loop, never in a callback): ``clock`` and
+``coordinator/**`` (its assignment, coordinator events). It hears of the other modules from the
+clock alone: Tick k carries the latest state of every module the coordinator counted (in
+lockstep every live module's state of step k − 1; :class:`~modules.leader_state.StateCache`).
+Every message is checked for sense (:mod:`artpark_protocol.checks`) before it is used: only the
+next Tick is stepped, nothing more than one step ahead of its own clock is taken, an assignment
+it cannot follow is refused (:meth:`~modules.robot.RobotSide.assign`); what fails is counted,
+logged once per kind and dropped. On each Tick k it first drains the coordinator's channel —
+whatever the coordinator sent before the Tick is already queued there — then steps with its
+leader's and the other modules' states from the Tick:
 
 1. the world side senses (:meth:`~modules.world.WorldSide.sense`),
 2. with ``avoidance.enabled``, localisation and neighbour sensing join the readings
-   (:meth:`~modules.world.WorldSide.surroundings`, from the others' states of step k − 1);
+   (:meth:`~modules.world.WorldSide.surroundings`, from the others' states in the Tick);
    the robot side decides on those readings alone (:meth:`~modules.robot.RobotSide.step`),
 3. the process publishes its state, telemetry and events,
 4. the world side integrates the command (and notes whether it asks to engage the latch).
@@ -42,18 +41,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from artpark_protocol import keys as keyspace
 from artpark_protocol.checks import Bounds, check_not_ahead, check_tick, checked
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.errors import UserError
 from artpark_protocol.ids import COORDINATOR
+from artpark_protocol.keys import KeySpace
 from artpark_protocol.messages import (
-    FOREIGN,
     Assignment,
     Chain,
     Event,
     ModuleState,
-    Rejected,
     Resume,
     Status,
     Telemetry,
@@ -69,10 +66,6 @@ from modules.world import WorldSide
 
 FIFO_CAPACITY = 4096
 RESUME_TIMEOUT = 2.0
-STATE_GRACE = 0.05
-"""[wall s] how long a step waits for a state of the last step still on its way (lockstep: the
-tick can overtake another module's state on the bus); a module that stopped sending costs this
-once"""
 """Wall seconds a starting module waits for the coordinator's answer to its resume query (it
 asks again, up to ``supervision.hub_timeout``: the coordinator may be restarting)."""
 
@@ -90,7 +83,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
     world = WorldSide(config, module_id)
     robot = RobotSide(config, module_id)
     swarm = config.swarm
-    keys = keyspace.KeySpace(swarm)
+    keys = KeySpace(swarm)
     drops = DropCounter(log)
     bounds = Bounds.of(config)
     block = zenoh.CongestionControl.BLOCK
@@ -107,7 +100,6 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         bell = Doorbell()  # the loop sleeps until a tick or the coordinator's word comes
         s.declare_subscriber(keys.clock, bell.ring)
         s.declare_subscriber(keys.coordinator_all, bell.ring)
-        states = s.declare_subscriber(keys.states, fifo(FIFO_CAPACITY))
         alive = s.liveliness().declare_subscriber(keys.alive(COORDINATOR), fifo(64),
                                                   history=True)
         pub_state = s.declare_publisher(keys.state(module_id), congestion_control=block)
@@ -129,7 +121,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
 
         jump = False
         """the next Tick may be any step from ``last_step`` on (resumed, or the hub came back)"""
-        cache = StateCache(keys, config.module_ids, dropped, bounds, me=module_id)
+        cache = StateCache(config.module_ids, me=module_id)
         my_assign = keys.assign(module_id)
 
         def drain_coordinator() -> bool:
@@ -158,19 +150,6 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 elif isinstance(msg, Event) and msg.kind == "done":
                     done = True
             return done
-
-        def drain_states() -> None:
-            while (sample := states.try_recv()) is not None:
-                key = str(sample.key_expr)
-                try:
-                    k = keys.parse(key)
-                except ValueError as exc:
-                    dropped(key, Rejected(FOREIGN, str(exc)))
-                    continue
-                if k.topic != keyspace.STATE or k.member is None:
-                    dropped(key, Rejected(FOREIGN, "not a state key"))
-                    continue
-                cache.add(k.member, sample.payload.to_bytes())
 
         status_q = s.declare_queryable(keys.status(module_id), fifo(16))
         last_state: ModuleState | None = None
@@ -204,7 +183,6 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 pub_event.put(encode(ev))
             cache.follow(robot.leader)
             last_step, last_state, jump = st.step, st, True
-            cache.now = st.step
             docked_since = st.step if st.docked_to is not None else None
             log.info("resumed at step %d: %s%s", st.step, st.phase,
                      f" to {st.docked_to}" if st.docked_to else "")
@@ -243,12 +221,10 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 if drain_coordinator():
                     log.info("coordinator says done")
                     break
-                drain_states()
                 backoff.wait()
                 continue
             backoff.reset()
             done = drain_coordinator()
-            drain_states()
             if done:
                 break
             try:
@@ -264,14 +240,11 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 dropped(str(sample.key_expr), exc)
                 continue
             jump = False
-            last_step = cache.now = tick.step
+            last_step = tick.step
+            cache.take(tick.states)
             k, t = tick.step, tick.sim_time
             q = world.q.copy()
             sees_others = config.avoidance.enabled or world.sees_others(robot.tracking)
-            grace = time.monotonic() + STATE_GRACE  # what this step senses: the same every run
-            while cache.late(k - 1, sees_others) and time.monotonic() < grace:
-                time.sleep(20e-6)
-                drain_states()
             others = cache.others_at_or_before(k - 1) if sees_others else None
             readings, truth, world_events = world.sense(
                 k, t, robot.tracking, cache.at_or_before(k - 1), others=others)

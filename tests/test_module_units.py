@@ -18,10 +18,8 @@ from artpark_core.kinematics import (
 )
 from artpark_core.sensing import bearings
 from artpark_protocol import checks
-from artpark_protocol.checks import Bounds
 from artpark_protocol.config import SwarmConfig
-from artpark_protocol.keys import KeySpace
-from artpark_protocol.messages import Assignment, ModuleState, Rejected, encode
+from artpark_protocol.messages import Assignment, ModuleState, Rejected
 from modules.leader_state import StateCache
 from modules.robot import RobotSide
 from modules.sensors import Readings
@@ -268,92 +266,40 @@ def test_the_estimator_assumes_the_configured_noise():
 
 
 # ---------------------------------------------------------------------------------------------
-# leader states
+# the other modules' states, as the ticks bring them
 
 
-def payload(module: str, step: int, x: float = 0.0, swarm: str = "s") -> bytes:
-    return encode(ModuleState(swarm=swarm, module=module, step=step, sim_time=step * 0.05,
-                              q=[x, 0.0, 0.0, 0.0], phase="idle"))
+def st(module: str, step: int, x: float = 0.0) -> ModuleState:
+    return ModuleState(swarm="s", module=module, step=step, sim_time=step * 0.05,
+                       q=[x, 0.0, 0.0, 0.0], phase="idle")
 
 
-THREE_FAST = [{"id": m, "x": 0, "y": 0} for m in ("m1", "m2", "m3")]
-"""Three modules without a speed limit (trusted up to 100 m/s: x may be metres per step)."""
+def test_the_cache_keeps_the_newest_state_of_each_other_module_not_its_own():
+    c = StateCache(["m1", "m2", "m3"], me="m2")
+    c.take([st("m1", 3, x=1.0), st("m2", 3, x=9.0), st("m3", 3, x=5.0)])
+    got = c.others_at_or_before(3)
+    assert list(got) == ["m1", "m3"] and got["m1"][0] == 1.0 and got["m3"][0] == 5.0
+    assert got["m3"].shape == (4,)
+    c.take([st("m3", 4, x=6.0), st("m1", 3, x=1.0)])  # m1 stalled: the coordinator repeats its last
+    assert c.others_at_or_before(4) == {"m1": pytest.approx([1, 0, 0, 0]),
+                                        "m3": pytest.approx([6, 0, 0, 0])}
+    assert list(c.others_at_or_before(3)) == ["m1"]  # m3's newest is of step 4
+    c.take([st("m3", 2, x=7.0)])  # an older state never replaces a newer one
+    assert c.others_at_or_before(10)["m3"][0] == 6.0
+    c.take([st("zz", 5)])  # not a module of the run (a checked tick has none): ignored
+    assert [s.module for s in c.latest(10)] == ["m1", "m3"]
 
 
-@pytest.fixture()
-def cache():
-    drops: list[tuple[str, ValueError]] = []
-    c = StateCache(KeySpace("s"), ["m1", "m2", "m3"], lambda k, r: drops.append((k, r)),
-                   Bounds.of(config(THREE_FAST, robot={"limits": {"v_max": None}})))
-    c.now = 100
-    return c, drops
-
-
-def test_only_the_leader_is_decoded_and_a_new_leader_brings_its_history(cache):
-    c, drops = cache
-    c.add("m2", b"garbage")  # not the leader: kept raw, not judged yet
-    assert not drops
-    c.follow("m1")
-    c.add("m1", payload("m1", 3, x=1.0))
-    c.add("m1", payload("m1", 4, x=2.0))
-    assert c.at_or_before(3)[0] == 1.0 and c.at_or_before(10)[0] == 2.0
-    assert c.at_or_before(2) is None
-    c.add("m3", payload("m3", 4, x=7.0))
+def test_the_leader_is_one_of_the_others_and_switching_keeps_what_is_known():
+    c = StateCache(["m1", "m2", "m3"], me="m2")
+    c.take([st("m1", 4, x=1.0), st("m3", 4, x=7.0)])
+    assert c.at_or_before(4) is None  # no leader yet
     c.follow("m3")
-    assert c.at_or_before(4)[0] == 7.0  # what was kept raw is decoded on switching
-    assert c.at_or_before(100)[0] == 7.0
-
-
-def test_garbage_from_the_leader_and_unknown_modules_are_dropped(cache):
-    c, drops = cache
+    assert c.at_or_before(4)[0] == 7.0 and c.at_or_before(3) is None
     c.follow("m1")
-    c.add("m1", b"{not json")
-    c.add("m1", payload("m2", 1))  # another module's state on m1's key
-    c.add("m1", payload("m1", 1, swarm="x"))
-    c.add("zz", payload("zz", 1))
-    assert [k for k, _ in drops] == [KeySpace("s").state(m) for m in ("m1", "m1", "m1", "zz")]
-    assert c.at_or_before(10) is None
-
-
-def test_the_cache_keeps_a_few_states_per_module(cache):
-    c, _ = cache
-    for k in range(10):
-        c.add("m2", payload("m2", k, x=float(k)))
-    c.follow("m2")
-    assert c.at_or_before(5) is None  # only the last 4 (steps 6..9) were kept
-    assert c.at_or_before(6)[0] == 6.0
-
-
-def test_a_leader_state_that_makes_no_sense_is_dropped_with_its_kind(cache):
-    c, drops = cache
-    c.follow("m1")
-    c.now = 5
-    # what a plain client can send: JSON's NaN token (encode() would send null, malformed)
-    c.add("m1", b'{"swarm": "s", "module": "m1", "step": 3, "sim_time": 0.15, '
-                b'"q": [NaN, 0, 0, 0], "phase": "holding"}')
-    c.add("m1", payload("m1", 3, x=1e308))  # beyond where m1 can be
-    c.add("m1", payload("m1", 7))  # two steps ahead of the module's clock
-    c.add("m1", payload("m1", 6, x=1.0))  # one ahead: fine
-    c.add("m1", payload("m1", 6, x=2.0))  # a second state of step 6: the first stands
-    c.add("m1", payload("m1", 4, x=3.0))  # out of order
-    assert [checks_kind(e) for _, e in drops] == [
-        checks.NON_FINITE, checks.OUT_OF_WORLD, checks.FUTURE, checks.STALE, checks.STALE]
-    assert c.at_or_before(10)[0] == 1.0
-
-
-def checks_kind(exc: ValueError) -> str:
-    return exc.kind if isinstance(exc, Rejected) else "?"
-
-
-def test_a_flood_of_future_states_cannot_push_the_real_ones_out(cache):
-    c, drops = cache
-    c.follow("m1")
-    c.now = 4
-    c.add("m1", payload("m1", 4, x=1.0))
-    for k in range(6, 20):
-        c.add("m1", payload("m1", k, x=9.0))
-    assert len(drops) == 14 and c.at_or_before(4)[0] == 1.0
-
+    assert c.at_or_before(4)[0] == 1.0 and c.others_at_or_before(4)["m3"][0] == 7.0
+    c.follow(None)
+    assert c.at_or_before(4) is None
 
 # ---------------------------------------------------------------------------------------------
 # assignments a module cannot follow
@@ -410,71 +356,7 @@ def test_a_docked_module_undocks_from_its_own_leader_only_and_then_takes_tasks()
 
 
 # ---------------------------------------------------------------------------------------------
-# the other modules' states
-
-
-@pytest.fixture()
-def cache_of_m2():
-    drops: list[tuple[str, ValueError]] = []
-    c = StateCache(KeySpace("s"), ["m1", "m2", "m3"], lambda k, r: drops.append((k, r)),
-                   Bounds.of(config(THREE_FAST, robot={"limits": {"v_max": None}})), me="m2")
-    c.now = 100
-    return c, drops
-
-
-def test_others_are_decoded_only_when_asked_and_the_leader_is_among_them(cache_of_m2):
-    c, drops = cache_of_m2
-    c.follow("m1")
-    c.add("m1", payload("m1", 3, x=1.0))
-    c.add("m3", b"garbage")
-    c.add("m3", payload("m3", 3, x=5.0))
-    c.add("m3", payload("m3", 4, x=6.0))
-    c.add("m2", payload("m2", 4, x=9.0))  # its own state, echoed: not kept
-    assert not drops  # m3's garbage is not judged until someone asks
-    got = c.others_at_or_before(3)
-    assert list(got) == ["m1", "m3"] and got["m1"][0] == 1.0 and got["m3"][0] == 5.0
-    assert got["m3"].shape == (4,)
-    assert [k for k, _ in drops] == [KeySpace("s").state("m3")]
-    assert c.others_at_or_before(4)["m3"][0] == 6.0  # decoded once, kept
-    assert c.others_at_or_before(2) == {}
-    assert c.at_or_before(10)[0] == 1.0  # the leader path as before
-
-
-def test_others_go_through_the_leaders_checks(cache_of_m2):
-    c, drops = cache_of_m2
-    c.now = 5
-    c.add("m3", payload("m3", 4, x=1.0))
-    c.add("m3", payload("m3", 7, x=2.0))  # two steps ahead of the module's clock
-    c.add("m3", payload("m3", 4, x=3.0))  # a second state of step 4: the first stands
-    c.add("m3", payload("m3", 3, x=1e308))  # beyond where m3 can be
-    assert c.others_at_or_before(10)["m3"][0] == 1.0
-    assert [checks_kind(e) for _, e in drops] == [checks.FUTURE, checks.STALE,
-                                                  checks.OUT_OF_WORLD]
-    c.add("m3", payload("m3", 2, x=4.0))  # out of order, asked later
-    c.add("m3", payload("m3", 6, x=5.0))
-    assert c.others_at_or_before(10)["m3"][0] == 5.0
-    assert checks_kind(drops[-1][1]) == checks.STALE
-
-
-def test_others_of_the_step_asked_for_win_over_one_that_came_early(cache_of_m2):
-    # lockstep: at Tick k a fast module's state k may already be here; the step asked is k − 1
-    c, _ = cache_of_m2
-    c.now = 7
-    c.add("m1", payload("m1", 6, x=1.0))
-    c.add("m1", payload("m1", 7, x=2.0))
-    assert c.others_at_or_before(6)["m1"][0] == 1.0
-    assert c.others_at_or_before(7)["m1"][0] == 2.0
-
-
-def test_a_new_leader_brings_what_was_decoded_of_it_as_another_module(cache_of_m2):
-    c, _ = cache_of_m2
-    c.add("m3", payload("m3", 4, x=7.0))
-    assert c.others_at_or_before(4)["m3"][0] == 7.0  # decoded as another module
-    c.follow("m3")
-    assert c.at_or_before(4)[0] == 7.0
-    c.add("m1", payload("m1", 5, x=1.0))
-    c.follow("m1")  # the old leader's states stay known
-    assert c.others_at_or_before(5)["m3"][0] == 7.0 and c.at_or_before(5)[0] == 1.0
+# avoidance and detours
 
 
 def test_an_idle_module_pressed_by_a_higher_priority_one_makes_way():
@@ -533,17 +415,3 @@ def test_a_staging_module_detours_past_a_body_standing_in_its_way(blocker: list[
     assert reached is not None and reached < 25.0
     assert touching == 0
 
-
-def test_a_state_of_the_last_step_still_on_its_way_is_late_until_it_comes(cache_of_m2):
-    c, _ = cache_of_m2
-    c.follow("m1")
-    for m in ("m1", "m3"):
-        c.add(m, payload(m, 6))
-    c.add("m1", payload("m1", 7))
-    assert c.late(7, everyone=True) == ["m3"]  # stepped at 6, its 7 not here yet
-    assert c.late(7, everyone=False) == []  # the leader's is
-    c.add("m3", payload("m3", 7))
-    assert c.late(7, everyone=True) == []
-    assert c.late(9, everyone=True) == []  # none stepped at 8: none is due
-    c.add("m1", payload("m1", 8))
-    assert c.late(9, everyone=False) == ["m1"]
