@@ -64,10 +64,6 @@ FEASIBLE_TOL = 1e-9
 """Slack in the constraint test of a candidate command."""
 
 
-def _unit(angle: np.ndarray | float) -> np.ndarray:
-    return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-
-
 @lru_cache(maxsize=64)
 def cover(params: RobotParams) -> tuple[float, float, float]:
     """(a_f, a_r, radius): the covering circles' offsets along the front heading from P and
@@ -85,10 +81,14 @@ def cover_centres(q: np.ndarray, params: RobotParams) -> np.ndarray:
     """Centres of the front and rear covering circles: (…, 2, 2) — body, xy — for q (…, 4)."""
     q = np.asarray(q, dtype=float)
     a_f, a_r, _ = cover(params)
-    p, psi, psr = q[..., :2], q[..., 2], q[..., 2] - q[..., 3]
-    c_f = p + a_f * _unit(psi)
-    c_r = p - params.l1 * _unit(psi) - (params.l2 - a_r) * _unit(psr)
-    return np.stack([c_f, c_r], axis=-2)
+    x, y, psi, psr = q[..., 0], q[..., 1], q[..., 2], q[..., 2] - q[..., 3]
+    c, s, cr, sr = np.cos(psi), np.sin(psi), np.cos(psr), np.sin(psr)
+    k = params.l2 - a_r
+    out = np.empty(q.shape[:-1] + (2, 2))
+    out[..., 0, 0], out[..., 0, 1] = x + a_f * c, y + a_f * s  # front
+    out[..., 1, 0] = x - params.l1 * c - k * cr  # rear
+    out[..., 1, 1] = y - params.l1 * s - k * sr
+    return out
 
 
 def cover_jacobians(q: np.ndarray, params: RobotParams) -> np.ndarray:
@@ -130,7 +130,7 @@ def barrier_constraints(q: np.ndarray, params: RobotParams, others: np.ndarray,
     own_c = cover_centres(q, params)  # (2, 2)
     own_j = cover_jacobians(q, params)  # (2, 2, 2)
     r_own = cover(params)[2]
-    if all(p == params for p in others_params):
+    if all(p is params or p == params for p in others_params):
         their = cover_centres(others, params)  # (K, 2, 2)
         radii = np.full(len(others), 2 * r_own)
     else:
@@ -170,8 +170,9 @@ def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarr
     norms = np.einsum("ij,ij->i", a, a)
     ok = norms > 0.0  # any row that constrains at all: a tiny one projects far, harmlessly
     if ok.any():
-        t = (b[ok] - a[ok] @ z_nom) / norms[ok]
-        cands.extend(z_nom + t[:, None] * a[ok])
+        with np.errstate(over="ignore", invalid="ignore"):  # a far projection: NaN, never chosen
+            t = (b[ok] - a[ok] @ z_nom) / norms[ok]
+            cands.extend(z_nom + t[:, None] * a[ok])
     if m >= 2:
         i, j = np.triu_indices(m, 1)
         det = a[i, 0] * a[j, 1] - a[i, 1] * a[j, 0]

@@ -144,16 +144,18 @@ class WorldSide:
         a = self.avoidance
         sig = np.array([a.sigma, a.sigma, a.sigma / HEADING_NOISE_ARM])
         q = self.plant.q
-        own = q[:3] + self.loc_rng.normal(0.0, 1.0, 3) * sig
-        near: dict[str, np.ndarray] = {}
-        for m in self.config.module_ids:
-            qm = others.get(m)
-            if m == self.id or qm is None:
-                continue
-            noise = self.loc_rng.normal(0.0, 1.0, 3) * sig  # drawn for all: a stable stream
-            if math.hypot(qm[0] - q[0], qm[1] - q[1]) <= a.range:
-                near[m] = np.array([*(np.asarray(qm[:3], dtype=float) + noise), float(qm[3])])
-        return own, near
+        ids = [m for m in self.config.module_ids if m != self.id and m in others]
+        # one draw, own noise first, then each known module's in config order, near or not: a
+        # stable stream (the same numbers as drawing them one by one)
+        noise = self.loc_rng.normal(0.0, 1.0, (1 + len(ids), 3)) * sig
+        own = q[:3] + noise[0]
+        if not ids:
+            return own, {}
+        states = np.array([others[m] for m in ids], dtype=float).reshape(-1, 4)
+        sensed = states.copy()
+        sensed[:, :3] += noise[1:]
+        close = np.hypot(states[:, 0] - q[0], states[:, 1] - q[1]) <= a.range
+        return own, {m: sensed[i] for i, m in enumerate(ids) if close[i]}
 
     def _occlude(self, b: np.ndarray, q: np.ndarray, leader: str, leader_q: np.ndarray,
                  lp: RobotParams, others: Mapping[str, np.ndarray]) -> np.ndarray:
