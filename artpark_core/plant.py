@@ -54,38 +54,34 @@ def rk4_step(q: np.ndarray, u: np.ndarray, dt: float, params: RobotParams) -> np
 
     The command is clipped to the limits first; the joint stops at ±φ_max.
     """
+    return rk4_steps(q, u, dt, 1, params)
+
+
+def rk4_steps(q: np.ndarray, u: np.ndarray, dt: float, n: int, params: RobotParams
+              ) -> np.ndarray:
+    """``n`` RK4 steps of ``dt`` (:func:`rk4_step`, the command clipped once and held): the
+    same numbers as ``n`` calls of it, in plain floats in between. q (4,) → q (4,)."""
     lim = params.limits
     v, omega = clip_command(np.asarray(u, dtype=float), lim)
     phi_max = lim.phi_max
     l1, l2 = params.l1, params.l2
     x, y, psi, phi = (float(c) for c in q)
-    k1 = _rhs(x, y, psi, phi, v, omega, l1, l2, phi_max)
-    h = 0.5 * dt
-    k2 = _rhs(
-        x + h * k1[0], y + h * k1[1], psi + h * k1[2], phi + h * k1[3], v, omega, l1, l2, phi_max
-    )
-    k3 = _rhs(
-        x + h * k2[0], y + h * k2[1], psi + h * k2[2], phi + h * k2[3], v, omega, l1, l2, phi_max
-    )
-    k4 = _rhs(
-        x + dt * k3[0],
-        y + dt * k3[1],
-        psi + dt * k3[2],
-        phi + dt * k3[3],
-        v,
-        omega,
-        l1,
-        l2,
-        phi_max,
-    )
-    s = dt / 6.0
-    out = [
-        c + s * (a + 2 * b + 2 * cc + d)
-        for c, a, b, cc, d in zip((x, y, psi, phi), k1, k2, k3, k4, strict=True)
-    ]
-    if phi_max is not None:
-        out[3] = min(max(out[3], -phi_max), phi_max)
-    return np.array(out)
+    h, s = 0.5 * dt, dt / 6.0
+    for _ in range(n):
+        k1 = _rhs(x, y, psi, phi, v, omega, l1, l2, phi_max)
+        k2 = _rhs(x + h * k1[0], y + h * k1[1], psi + h * k1[2], phi + h * k1[3], v, omega,
+                  l1, l2, phi_max)
+        k3 = _rhs(x + h * k2[0], y + h * k2[1], psi + h * k2[2], phi + h * k2[3], v, omega,
+                  l1, l2, phi_max)
+        k4 = _rhs(x + dt * k3[0], y + dt * k3[1], psi + dt * k3[2], phi + dt * k3[3], v, omega,
+                  l1, l2, phi_max)
+        x = x + s * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        y = y + s * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        psi = psi + s * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        phi = phi + s * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
+        if phi_max is not None:
+            phi = min(max(phi, -phi_max), phi_max)
+    return np.array([x, y, psi, phi])
 
 
 class Plant:
@@ -103,7 +99,7 @@ class Plant:
                 f"{params.limits.phi_max_deg} deg"
             )
 
-    def step(self, u: np.ndarray, dt: float) -> np.ndarray:
-        """Advance by dt under command u = [v, ω]; returns the new state (4,)."""
-        self.q = rk4_step(self.q, u, dt, self.params)
+    def step(self, u: np.ndarray, dt: float, n: int = 1) -> np.ndarray:
+        """Advance by ``n`` steps of dt under command u = [v, ω] (held); the new state (4,)."""
+        self.q = rk4_steps(self.q, u, dt, n, self.params)
         return self.q

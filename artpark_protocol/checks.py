@@ -214,7 +214,8 @@ def _header(msg: Header, b: Bounds) -> None:
 
 def _pose(q: Sequence[float], b: Bounds, module: str, t: float, msg: Header) -> None:
     """q = [x, y, ψ, φ] of ``module`` at sim time ``t``."""
-    if not all(math.isfinite(c) for c in q):
+    isfinite = math.isfinite
+    if not (isfinite(q[0]) and isfinite(q[1]) and isfinite(q[2]) and isfinite(q[3])):
         raise Rejected(NON_FINITE, f"{_who(msg)}: q {list(q)} is not finite")
     x0, y0 = b.start[module]
     reach = _slack(b.speed[module] * t)

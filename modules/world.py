@@ -177,5 +177,4 @@ class WorldSide:
         :meth:`sense` decides it on the truth."""
         self._engage = bool(engage) and not np.any(np.asarray(u, dtype=float))
         sim = self.config.sim
-        for _ in range(sim.substeps):
-            self.plant.step(u, sim.dt)
+        self.plant.step(u, sim.dt, sim.substeps)
