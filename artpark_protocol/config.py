@@ -373,10 +373,11 @@ class AssemblySettings(_Strict):
     )
     strategy: Literal["parallel", "sequential"] = Field(
         "parallel", description="parallel: every follower assigned at once, staging until "
-                                "its leader stands; sequential: one follower after another"
+                                "its leader stands; sequential: the same plan, one follower at "
+                                "a time (staging, then docking), the others idle"
     )
     staging: StagingSettings = Field(default_factory=StagingSettings,
-                                     description="where a follower waits in parallel assembly")
+                                     description="where a follower waits before it docks")
 
 
 class SupervisionSettings(_Strict):

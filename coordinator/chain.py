@@ -11,8 +11,9 @@ follower, whose leader stands from the start, docks at once if it starts behind 
 (:meth:`ChainBuilder.behind_line`) — and sent to dock when its
 leader stands and it waits at its staging pose (phase ``waiting``) or is already in the band
 behind its slot heading along it (:meth:`ChainBuilder.behind_slot`): the approach then starts
-behind the slot, clear of the others' corridors. A module that leaves, stalls or is
-rejected is a fault.
+behind the slot, clear of the others' corridors. ``sequential`` does the same one follower
+at a time: a follower is sent off (to stage, or to dock from behind its slot) only once its
+leader stands, the others stay idle. A module that leaves, stalls or is rejected is a fault.
 
 Losses (:meth:`ChainBuilder.lose`, when the coordinator gives a gone module up). Its body stays
 where it last stood, an obstacle for the contact check as for the others' avoidance. A module
@@ -118,7 +119,7 @@ class ChainBuilder:
         """priority of each module when two block each other: its slot (the head first)"""
         self.parallel = config.assembly.strategy == "parallel"
         self.staged: set[str] = set()
-        """followers sent to their staging pose (parallel assembly)"""
+        """followers sent to their staging pose"""
         self.slots: dict[str, list[float]] = {}
         """each follower's slot pose (its P when docked in the final chain, world)"""
         self.staging = self._staging_poses()
@@ -285,10 +286,11 @@ class ChainBuilder:
 
     def _plan_inputs(self) -> tuple[tuple[float, float] | None, dict[str, RobotParams],
                                     dict[str, np.ndarray], list[str]]:
-        """What a plan is made from: the staging offsets (back, side) (None: sequential), every
-        module's geometry, where each stands (:meth:`_where`) and the lost bodies."""
+        """What a plan is made from: the staging offsets (back, side) (either strategy stages
+        first), every module's geometry, where each stands (:meth:`_where`) and the lost
+        bodies."""
         a = self.config.assembly
-        staging = (a.staging.back, a.staging.side) if self.parallel else None
+        staging = (a.staging.back, a.staging.side)
         robots = {m: self.config.robot_for(m) for m in self._ids}
         return staging, robots, self._where(), sorted(self.lost)
 
@@ -454,8 +456,9 @@ class ChainBuilder:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone:
                 continue  # (a gone leader that stands — docked, or the head — is docked to)
-            if self.parallel and f not in self.staged and not (self.stationary(lead)
-                                                               and self.behind_line(f)):
+            ready = self.parallel or self.stationary(lead)  # sequential: one at a time
+            if ready and f not in self.staged and not (self.stationary(lead)
+                                                       and self.behind_line(f)):
                 self.staged.add(f)
                 pose = self.staging[f]
                 actions.append(Action("assign", module=f, task="stage", leader=lead,

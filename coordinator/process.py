@@ -100,7 +100,7 @@ class Coordinator:
         a = self.config.assembly
         q0 = {m: np.asarray(self.config.module(m).q0()) for m in self.ids}
         robots = {m: self.config.robot_for(m) for m in self.ids}
-        staging = (a.staging.back, a.staging.side) if a.strategy == "parallel" else None
+        staging = (a.staging.back, a.staging.side)  # either strategy stages first
         return plan_chain(self.ids, q0, robots, self.config.robot, a.head, a.order, staging)
 
     def publish(self, k: int, builder: ChainBuilder, actions: list[Action]) -> None:

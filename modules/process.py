@@ -12,7 +12,7 @@ whatever the coordinator sent before the Tick is already queued there — then s
 leader's and the other modules' states from the Tick:
 
 1. the world side senses (:meth:`~modules.world.WorldSide.sense`),
-2. with ``avoidance.enabled``, localisation and neighbour sensing join the readings
+2. localisation and, with ``avoidance.enabled``, neighbour sensing join the readings
    (:meth:`~modules.world.WorldSide.surroundings`, from the others' states in the Tick);
    the robot side decides on those readings alone (:meth:`~modules.robot.RobotSide.step`),
 3. the process publishes its state, telemetry and events,
@@ -252,6 +252,8 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 assert others is not None
                 position, near = world.surroundings(others)
                 readings = replace(readings, position=position, neighbours=near)
+            else:  # localisation still (staging drives on it), no neighbours sensed
+                readings = replace(readings, position=world.surroundings({})[0])
             u, view = robot.step(readings)
             for note in robot.take_notes():
                 log.info("[%d] %s", k, note)
