@@ -12,8 +12,9 @@ follower, whose leader stands from the start, docks at once if it starts behind 
 leader stands and it waits at its staging pose (phase ``waiting``) or is already in the band
 behind its slot heading along it (:meth:`ChainBuilder.behind_slot`): the approach then starts
 behind the slot, clear of the others' corridors. ``sequential`` does the same one follower
-at a time: a follower is sent off (to stage, or to dock from behind its slot) only once its
-leader stands, the others stay idle. A module that leaves, stalls or is rejected is a fault.
+at a time: a follower is sent off (to stage, or to dock from straight behind its slot,
+:meth:`ChainBuilder.in_lane`) only once its leader stands, the others stay idle. A module
+that leaves, stalls or is rejected is a fault.
 
 Losses (:meth:`ChainBuilder.lose`, when the coordinator gives a gone module up). Its body stays
 where it last stood, an obstacle for the contact check as for the others' avoidance. A module
@@ -202,6 +203,19 @@ class ChainBuilder:
             return False
         along = math.cos(slot[2]) * (s.q[0] - slot[0]) + math.sin(slot[2]) * (s.q[1] - slot[1])
         return along <= -0.3
+
+    def in_lane(self, module: str) -> bool:
+        """``module`` stands behind its slot and no farther across than its staging pose's
+        band: from there the docking controller comes straight in (a sequential follower
+        farther out stages first — sent to dock from metres across, it would come alongside
+        the chain and be held there)."""
+        s, slot = self.last.get(module), self.slots.get(module)
+        if s is None or slot is None:
+            return False
+        c, si = math.cos(slot[2]), math.sin(slot[2])
+        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
+        return (c * dx + si * dy <= -0.3
+                and abs(-si * dx + c * dy) <= self.config.assembly.staging.side + 0.15)
 
     def behind_slot(self, module: str) -> bool:
         """``module`` (staging) is already where its approach may start: in the band behind its
@@ -457,8 +471,8 @@ class ChainBuilder:
             if f in self.assigned or f in self.gone:
                 continue  # (a gone leader that stands — docked, or the head — is docked to)
             ready = self.parallel or self.stationary(lead)  # sequential: one at a time
-            if ready and f not in self.staged and not (self.stationary(lead)
-                                                       and self.behind_line(f)):
+            at_once = self.behind_line(f) if self.parallel else self.in_lane(f)
+            if ready and f not in self.staged and not (self.stationary(lead) and at_once):
                 self.staged.add(f)
                 pose = self.staging[f]
                 actions.append(Action("assign", module=f, task="stage", leader=lead,
