@@ -167,11 +167,11 @@ STAGING_APART = 0.45
 
 def run_blocked(pose: np.ndarray, robot: RobotParams, runs: Sequence[float],
                 q: Mapping[str, np.ndarray], robots: Mapping[str, RobotParams],
-                obstacles: Sequence[str]) -> bool:
+                obstacles: Sequence[str], margin: float = BLOCK_MARGIN) -> bool:
     """Whether a body of geometry ``robot`` at ``pose`` [x, y, heading] (3,), or that far
-    behind it for each distance of ``runs`` (straight, φ = 0), comes within
-    :data:`BLOCK_MARGIN` of one of the ``obstacles`` (bodies where ``q`` has them), by their
-    covering circles (:func:`artpark_core.avoidance.cover`)."""
+    behind it for each distance of ``runs`` (straight, φ = 0), comes within ``margin`` of one
+    of the ``obstacles`` (bodies where ``q`` has them), by their covering circles
+    (:func:`artpark_core.avoidance.cover`)."""
     x, y, h = (float(c) for c in pose[:3])
     r_own = cover(robot)[2]
     for back in runs:
@@ -179,9 +179,39 @@ def run_blocked(pose: np.ndarray, robot: RobotParams, runs: Sequence[float],
         for m in obstacles:
             co = cover_centres(np.asarray(q[m], dtype=float), robots[m])
             d = np.hypot(*(cs[:, None, :] - co[None, :, :]).reshape(-1, 2).T)
-            if np.any(d < r_own + cover(robots[m])[2] + BLOCK_MARGIN):
+            if np.any(d < r_own + cover(robots[m])[2] + margin):
                 return True
     return False
+
+
+WAY_MARGIN = 0.15
+"""[m] a module stands in a follower's way in when its body comes this close to the
+follower's on it: more than the safety filter's margin, so that the follower is not held."""
+WAY_POINTS = 6
+"""Poses sampled on the straight line from a staging pose to its slot."""
+
+
+def in_the_way(slot: np.ndarray, start: np.ndarray, robot: RobotParams,
+               q: Mapping[str, np.ndarray], robots: Mapping[str, RobotParams],
+               candidates: Sequence[str], staging: bool = True) -> list[str]:
+    """The ``candidates`` (standing where ``q`` has them) whose bodies come within
+    :data:`WAY_MARGIN` of a follower of geometry ``robot`` on its way in: at ``start`` (3,)
+    — with ``staging``, its staging pose and the run into it (:data:`STAGING_RUN`) —, on the
+    straight line from there to its ``slot`` (3,) (heading along the slot) and on the slot's
+    last run (:data:`APPROACH`). A module standing there would hold the follower (the filter)
+    or hide its leader's beacons from it, for as long as it stands."""
+    slot, staging_pose = np.asarray(slot, dtype=float), np.asarray(start, dtype=float)
+    runs = STAGING_RUN if staging else (0.0,)
+    line = [np.array([*(staging_pose[:2] + (slot[:2] - staging_pose[:2]) * f), slot[2]])
+            for f in np.linspace(0.0, 1.0, WAY_POINTS)]
+    out = []
+    for m in candidates:
+        if (run_blocked(staging_pose, robot, runs, q, robots, [m], WAY_MARGIN)
+                or run_blocked(slot, robot, APPROACH, q, robots, [m], WAY_MARGIN)
+                or any(run_blocked(p, robot, (0.0,), q, robots, [m], WAY_MARGIN)
+                       for p in line)):
+            out.append(m)
+    return out
 
 
 def blocked_slot(order: Sequence[str], first: int, q: Mapping[str, np.ndarray],

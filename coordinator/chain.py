@@ -61,7 +61,13 @@ from artpark_protocol.messages import (
     RunResult,
     Task,
 )
-from coordinator.assembly import blocked_slot, clear_staging, plan_rest, slot_poses
+from coordinator.assembly import (
+    blocked_slot,
+    clear_staging,
+    in_the_way,
+    plan_rest,
+    slot_poses,
+)
 
 RESTAGE_AFTER = 20.0
 """[s] of sim time without :data:`RESTAGE_PROGRESS` of headway after which a docking follower
@@ -473,15 +479,9 @@ class ChainBuilder:
             ready = self.parallel or self.stationary(lead)  # sequential: one at a time
             at_once = self.behind_line(f) if self.parallel else self.in_lane(f)
             if ready and f not in self.staged and not (self.stationary(lead) and at_once):
-                self.staged.add(f)
-                pose = self.staging[f]
-                actions.append(Action("assign", module=f, task="stage", leader=lead,
-                                      pose=pose, rank=self.rank[f]))
-                actions.append(Action("event", event="assigned",
-                                      text=f"{f} stages at ({pose[0]:.2f}, {pose[1]:.2f}) "
-                                           f"for {lead}",
-                                      data={"follower": f, "leader": lead, "task": "stage",
-                                            "pose": pose}))
+                actions.extend(self._stage(f, lead, f"{f} stages"))
+                if not self.parallel:
+                    actions.extend(self._make_way(f))
             elif self.stationary(lead) and (f not in self.staged or self.waiting(f)
                                             or (f not in self.restaged
                                                 and self.behind_slot(f))):
@@ -491,8 +491,39 @@ class ChainBuilder:
                                       rank=self.rank[f]))
                 actions.append(Action("event", event="assigned", text=f"{f} docks to {lead}",
                                       data={"follower": f, "leader": lead}))
+                if not self.parallel:
+                    actions.extend(self._make_way(f))
         actions.extend(self._check_contacts(t))
         return actions
+
+    def _stage(self, f: str, lead: str, what: str) -> list[Action]:
+        """Send ``f`` to its staging pose (for ``lead``)."""
+        self.staged.add(f)
+        pose = self.staging[f]
+        return [Action("assign", module=f, task="stage", leader=lead, pose=pose,
+                       rank=self.rank[f]),
+                Action("event", event="assigned",
+                       text=f"{what} at ({pose[0]:.2f}, {pose[1]:.2f}) for {lead}",
+                       data={"follower": f, "leader": lead, "task": "stage", "pose": pose})]
+
+    def _make_way(self, f: str) -> list[Action]:
+        """Sequential: the idle modules (not sent anywhere yet) standing in ``f``'s way in — from
+        its staging pose, or from where it stands when it docks from there — to its slot
+        (:func:`coordinator.assembly.in_the_way`) go to their own staging poses now, and wait
+        there for their turn — standing, one would hold ``f`` or hide its leader's beacons
+        for good."""
+        idle = [m for m in self.order[1:] if m != f and m not in self.assigned
+                and m not in self.staged and m not in self.confirmed and m not in self.gone]
+        if not idle or f not in self.slots:
+            return []
+        robots = {m: self.config.robot_for(m) for m in idle}
+        where = self._where()
+        start = self.staging[f] if f in self.staged else where[f][:3]  # docking from there
+        way = in_the_way(np.asarray(self.slots[f]), np.asarray(start),
+                         self.config.robot_for(f), where, robots, idle,
+                         staging=f in self.staged)
+        return [a for m in way for a in self._stage(m, self.leader_of[m],
+                                                    f"{m} makes way for {f}: stages")]
 
     def allowed_pairs(self) -> list[tuple[str, str]]:
         """(follower, leader) pairs whose coupling contact is exempt: every follower sent to
