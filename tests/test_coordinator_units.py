@@ -106,6 +106,26 @@ def test_followers_are_sent_only_behind_a_stationary_leader():
     assert ev.data["position_error"] == pytest.approx(0.002)
 
 
+def test_sequential_stages_a_follower_from_across_and_sends_idle_modules_out_of_its_way():
+    """m2 starts behind the head but 2 m across: it stages first (docking from there it would
+    come alongside the chain). m3, idle until its turn, stands on m2's way in from its staging
+    pose to its slot: it is sent to its own staging pose at once; m4, idle far off, is not."""
+    c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1.0, "y": 2.0},
+                {"id": "m3", "x": 0, "y": 0}, {"id": "m4", "x": -3.0, "y": -3.0}])
+    probe = ChainBuilder(c, ["m1", "m2", "m3", "m4"])
+    mid = (np.asarray(probe.staging["m2"][:2]) + np.asarray(probe.slots["m2"][:2])) / 2
+    q = {**q0s(c), "m3": np.array([*mid, np.pi / 2, 0.0])}  # across m2's way in
+    b = ChainBuilder(c, ["m1", "m2", "m3", "m4"])
+    first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    assert assigns(first) == [("m1", "hold", None), ("m2", "stage", "m1"), ("m3", "stage", "m2")]
+    assert any(a.kind == "event" and a.text.startswith("m3 makes way for m2") for a in first)
+    # m2 waits at its staging pose: it docks; m3, already staged, is not sent again, m4 stays
+    at = np.array([*b.staging["m2"][:2], b.staging["m2"][2], 0.0])
+    nxt = b.step(1, 0.05, {"m1": state("m1", q["m1"]), "m2": state("m2", at, "waiting"),
+                           "m3": state("m3", q["m3"], "staging"), "m4": state("m4", q["m4"])})
+    assert assigns(nxt) == [("m2", "dock", "m1")]
+
+
 def cross(a: np.ndarray, b: np.ndarray) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
 
