@@ -97,7 +97,7 @@ class WorldSide:
 
     def sees_others(self, leader: str | None) -> bool:
         """Whether :meth:`sense` would look at the other modules while tracking ``leader``: the
-        camera is on and occlusion is simulated (the caller may skip decoding them otherwise)."""
+        camera is on and occlusion is simulated (the caller may leave them out otherwise)."""
         return leader is not None and not self.truth_feedback and self.occlusion
 
     def sense(self, step: int, t: float, leader: str | None, leader_q: np.ndarray | None, *,
