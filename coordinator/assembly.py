@@ -200,13 +200,13 @@ def in_the_way(slot: np.ndarray, start: np.ndarray, robot: RobotParams,
     straight line from there to its ``slot`` (3,) (heading along the slot) and on the slot's
     last run (:data:`APPROACH`). A module standing there would hold the follower (the filter)
     or hide its leader's beacons from it, for as long as it stands."""
-    slot, staging_pose = np.asarray(slot, dtype=float), np.asarray(start, dtype=float)
+    slot, start = np.asarray(slot, dtype=float), np.asarray(start, dtype=float)
     runs = STAGING_RUN if staging else (0.0,)
-    line = [np.array([*(staging_pose[:2] + (slot[:2] - staging_pose[:2]) * f), slot[2]])
+    line = [np.array([*(start[:2] + (slot[:2] - start[:2]) * f), slot[2]])
             for f in np.linspace(0.0, 1.0, WAY_POINTS)]
     out = []
     for m in candidates:
-        if (run_blocked(staging_pose, robot, runs, q, robots, [m], WAY_MARGIN)
+        if (run_blocked(start, robot, runs, q, robots, [m], WAY_MARGIN)
                 or run_blocked(slot, robot, APPROACH, q, robots, [m], WAY_MARGIN)
                 or any(run_blocked(p, robot, (0.0,), q, robots, [m], WAY_MARGIN)
                        for p in line)):
