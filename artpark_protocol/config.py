@@ -509,8 +509,10 @@ class SwarmConfig(_Strict):
         return self.module_ids.index(module_id)
 
     def robot_for(self, module_id: str) -> RobotParams:
-        """The robot of one module: the defaults with its overrides."""
-        return self._robots[module_id]
+        """The robot of one module: the defaults with its overrides. (Read past pydantic's
+        private-attribute lookup, ~2 µs a call: every module asks for its neighbours' robots
+        every step.)"""
+        return self.__pydantic_private__["_robots"][module_id]
 
     def with_overrides(self, *, seed: int | None = None, realtime: float | None = None
                        ) -> SwarmConfig:

@@ -109,8 +109,6 @@ class RobotSide:
         self.config = config
         self.id = module_id
         self.params = config.robot_for(module_id)
-        self.robots = {m: config.robot_for(m) for m in config.module_ids}
-        """every module's robot, by id (the neighbours' geometry, looked up every step)"""
         self.period = config.sim.control_period
         self.sigma = math.radians(config.perception.sigma_deg)
         self.beacon_feedback = config.perception.feedback == "beacons"
@@ -281,7 +279,7 @@ class RobotSide:
         """The sensed neighbours: ids, states (K, 4), geometry, priority ranks."""
         ids = list(readings.neighbours)
         others = np.array([readings.neighbours[m] for m in ids]).reshape(-1, 4)
-        robots = [self.robots[m] for m in ids]
+        robots = [self.config.robot_for(m) for m in ids]
         ranks = [self.ranks.get(m, len(self.ranks) + 1) for m in ids]
         return ids, others, robots, ranks
 
