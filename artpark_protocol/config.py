@@ -293,8 +293,10 @@ class StagingSettings(_Strict):
     ``back`` along the slot's heading and ``side`` to one side, alternating sides along the
     chain so that neighbours' approach corridors stay clear."""
 
-    back: float = Field(0.9, gt=0, le=5, description="behind the slot [m]")
-    side: float = Field(0.45, ge=0, le=5, description="beside the slot, alternating [m]")
+    back: float = Field(1.1, gt=0, le=5, description="behind the slot [m]")
+    side: float = Field(0.3, ge=0, le=5, description="beside the slot, alternating [m]")
+    toe_deg: float = Field(25.0, ge=0, le=60, description="turned towards the chain's line "
+                                                         "[deg]")
     reached: float = Field(0.05, gt=0, le=1, description="close enough to the staging pose [m]")
 
 

@@ -35,10 +35,15 @@ def slot_poses(q_head: np.ndarray, n_slots: int, head: RobotParams, follower: Ro
     return out
 
 
-def staging_poses(slots: np.ndarray, back: float, side: float) -> np.ndarray:
+def staging_poses(slots: np.ndarray, back: float, side: float, toe: float = 0.0
+                  ) -> np.ndarray:
     """Staging poses [x, y, heading] (n, 3) for slots (n, 3) (:func:`slot_poses`): each slot
     moved ``back`` against its heading and ``side`` across it, to the left for the first slot,
-    the right for the second, and so on.
+    the right for the second, and so on, and turned ``toe`` [rad] towards the chain's line.
+
+    Turned in, a follower waiting there sees its way in as the docking controller's straight
+    final stage does (``DockingTuning.enter_heading_deg``): it comes in at once, even when the
+    chain built so far bends a little off the line that was predicted.
 
     With the default geometry the slots are 0.3 m apart, so a follower waiting at its staging
     pose stands 0.3 m + back behind its leader's, on the other side of the chain's line, and
@@ -52,6 +57,7 @@ def staging_poses(slots: np.ndarray, back: float, side: float) -> np.ndarray:
     out = slots.copy()
     out[:, 0] += -back * c - sign * side * s
     out[:, 1] += -back * s + sign * side * c
+    out[:, 2] -= sign * np.copysign(toe, side)  # towards the line, on either side
     return out
 
 
@@ -233,7 +239,7 @@ def blocked_slot(order: Sequence[str], first: int, q: Mapping[str, np.ndarray],
 
 def clear_staging(slots: np.ndarray, back: float, side: float, q: Mapping[str, np.ndarray],
                   robots: Mapping[str, RobotParams], slot_robot: RobotParams,
-                  obstacles: Sequence[str]) -> np.ndarray:
+                  obstacles: Sequence[str], toe: float = 0.0) -> np.ndarray:
     """:func:`staging_poses` of ``slots`` (n, 3), each moved out of the way of the
     ``obstacles`` where one blocks its run in (:data:`STAGING_RUN`): to the first of
     :data:`STAGING_WIDEN` (own side, then the other) whose run is clear and that keeps
@@ -242,7 +248,7 @@ def clear_staging(slots: np.ndarray, back: float, side: float, q: Mapping[str, n
     A follower drives to its staging pose with the docking controller, which first makes for
     a point its pre-dock distance behind it: a lost body there is a target it can never reach
     (it detours past the body, turns back for the point and meets the body again)."""
-    poses = staging_poses(slots, back, side)
+    poses = staging_poses(slots, back, side, toe)
     if not obstacles:
         return poses
     for j in range(len(poses)):
@@ -252,7 +258,7 @@ def clear_staging(slots: np.ndarray, back: float, side: float, q: Mapping[str, n
         own = 1.0 if j % 2 == 0 else -1.0
         for sign in (own, -own):
             for k in STAGING_WIDEN:
-                cand = staging_poses(slots[j:j + 1], back, sign * k * side)[0]
+                cand = staging_poses(slots[j:j + 1], back, sign * k * side, toe)[0]
                 if run_blocked(cand, slot_robot, STAGING_RUN, q, robots, obstacles):
                     continue
                 if len(others) and np.min(np.hypot(*(others - cand[:2]).T)) < STAGING_APART:

@@ -129,6 +129,7 @@ class ChainBuilder:
         """followers sent to their staging pose"""
         self.slots: dict[str, list[float]] = {}
         """each follower's slot pose (its P when docked in the final chain, world)"""
+        self.staging: dict[str, list[float]] = {}
         self.staging = self._staging_poses()
         self.restaged: set[str] = set()
         """followers sent back to their staging pose: they dock again only from there"""
@@ -416,18 +417,40 @@ class ChainBuilder:
 
     def _staging_poses(self) -> dict[str, list[float]]:
         """Each follower's staging pose (world [x, y, heading]) near its slot in the final
-        chain, which the head's start fixes (it stays put, each link adds a known offset)."""
+        chain, and its slot (:attr:`slots`). The slots are laid behind the chain assembled so
+        far — the head alone at first, which stays put, each link adding a known offset — from
+        where its tail truly stands: a dock within tolerance bends the chain by a fraction of
+        a degree, which over a dozen links would put the last slots centimetres off the line
+        predicted from the head alone. The assembled followers keep theirs."""
         if len(self.order) < 2:
             return {}
         st = self.config.assembly.staging
-        head = self.order[0]
-        q_head = self.last[head].q if head in self.last else self.config.module(head).q0()
-        slots = slot_poses(np.asarray(q_head, dtype=float), len(self.order) - 1,
-                           self.config.robot_for(head), self.config.robot)
-        self.slots = {f: [float(c) for c in p] for f, p in zip(self.order[1:], slots, strict=True)}
-        _, robots, where, lost = self._plan_inputs()
-        poses = clear_staging(slots, st.back, st.side, where, robots, self.config.robot, lost)
-        return {f: [float(c) for c in p] for f, p in zip(self.order[1:], poses, strict=True)}
+        chain = self.assembled_chain()
+        tail, rest = chain[-1], self.order[len(chain):]
+        where = self._where()
+        slots = slot_poses(where[tail], len(rest), self.config.robot_for(tail),
+                           self.config.robot)
+        self.slots = {f: p for f, p in self.slots.items() if f in chain}
+        self.slots.update({f: [float(c) for c in p] for f, p in zip(rest, slots, strict=True)})
+        _, robots, _, lost = self._plan_inputs()
+        poses = clear_staging(slots, st.back, st.side, where, robots, self.config.robot, lost,
+                              toe=math.radians(st.toe_deg))
+        kept = {f: p for f, p in self.staging.items() if f in chain}
+        return kept | {f: [float(c) for c in p] for f, p in zip(rest, poses, strict=True)}
+
+    def _reslot(self) -> list[Action]:
+        """A link was made: the slots behind it from where the new tail truly stands
+        (:meth:`_staging_poses`); the followers still on their way to a staging pose that
+        moved by more than ``staging.reached`` are sent to the new one (one standing there
+        already stays: it comes in from there, turned in as it is)."""
+        old, self.staging = self.staging, self._staging_poses()
+        reached = self.config.assembly.staging.reached
+        out: list[Action] = []
+        for f in self.order[len(self.assembled_chain()):]:
+            if (f in self.staged and f not in self.assigned and not self.waiting(f)
+                    and f in old and math.dist(old[f][:2], self.staging[f][:2]) > reached):
+                out.extend(self._stage(f, self.leader_of[f], f"{f} stages anew"))
+        return out
 
     # -------------------------------------------------------------------------------------
 
@@ -472,6 +495,8 @@ class ChainBuilder:
                 actions.extend(self._check_dock(f, lead, t, states))
                 if f not in self.confirmed:
                     actions.extend(self._watch_approach(f, lead, t))
+                elif f in self.assembled_chain():
+                    actions.extend(self._reslot())
         for f in self.order[1:]:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone:

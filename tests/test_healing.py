@@ -308,7 +308,7 @@ def test_a_body_dead_behind_the_docked_tail_splits_the_chain_and_the_rest_assemb
     seed = next(s for s in range(1000)  # the first chaos seed whose one kill picks m3 of five
                 if int(draw_kills(s, 1, 1, 0.0, 1.0, ["module"])[0].pick * 5) == 2)
     report = chaos(tmp_path, "--kill", "module", "--restart", "never", "--window",
-                   "22.85s,22.95s", config="5mod.yaml", seed=seed)
+                   "14.2s,14.3s", config="5mod.yaml", seed=seed)
     (trial,) = report["trials"]
     (kill,) = trial["kills"]
     assert kill["killed"] and kill["target"] == "m3", (kill, trial["reason"])

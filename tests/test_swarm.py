@@ -269,7 +269,8 @@ def idle_in_the_way(tmp_path: Path, **over: Any) -> Path:
 
 def test_without_avoidance_driving_through_an_idle_module_is_a_collision(tmp_path, swarm_run):
     """Avoidance off: bodies pass through each other (no physics): one collision m2/m3,
-    reported once, and the run goes on to assemble — but not cleanly."""
+    reported once, near where m3 stood (it sets off to make way, too late), and the run goes
+    on to assemble — but not cleanly."""
     path = idle_in_the_way(tmp_path, avoidance={"enabled": False})
     code, summary, err = finish(swarm_run(path, tmp_path / "run"))
     assert code == 0, err
@@ -280,7 +281,7 @@ def test_without_avoidance_driving_through_an_idle_module_is_a_collision(tmp_pat
     m2_dock = next(d["sim_time"] for d in summary["docks"] if d["follower"] == "m2")
     assert 0 < c["sim_time"] < m2_dock
     assert 0 < c["depth"] <= 0.3 * 0.05 + 1e-9  # at most one step's travel in
-    assert -0.9 < c["where"][0] < -0.7 and abs(c["where"][1]) < 0.1
+    assert -1.0 < c["where"][0] < -0.7 and abs(c["where"][1]) < 0.1, c  # where m3 stood
     assert "collision: m2 hits m3" in (tmp_path / "run" / "logs" / "coordinator.log").read_text()
     entities, _ = rrd_contents(Path(summary["recording"]))
     assert "/world/collisions" in entities
