@@ -7,12 +7,13 @@ import itertools
 import numpy as np
 import pytest
 
-from artpark_core.kinematics import docking_target, rear_heading
+from artpark_core.controllers.docking import DockingTuning, can_enter_final
+from artpark_core.kinematics import docking_target, rear_heading, state_in_frame
 from artpark_core.robot import RobotParams
 from artpark_protocol.checks import Bounds
-from artpark_protocol.config import SwarmConfig
+from artpark_protocol.config import StagingSettings, SwarmConfig
 from artpark_protocol.messages import ModuleState, Rejected
-from coordinator.assembly import chain_travel, plan_chain, slot_poses
+from coordinator.assembly import chain_travel, plan_chain, slot_poses, staging_poses
 from coordinator.chain import ChainBuilder
 from coordinator.gate import StateGate
 
@@ -168,6 +169,51 @@ def test_parallel_sends_every_follower_at_once_and_docks_each_behind_a_standing_
     staged = np.array([*st["m4"], 0.0])  # m4 at its staging pose is behind its slot
     b.last["m4"] = state("m4", staged, "staging", step=4)
     assert b.behind_slot("m4")
+
+
+@pytest.mark.parametrize("drift", [-0.08, 0.0, 0.08])
+def test_the_default_staging_pose_is_where_the_docking_controller_comes_straight_in(drift):
+    """From its staging pose a follower enters the docking law's straight final stage at once
+    (no reverse, no loop) — on either side, and with the chain 8 cm off the predicted line;
+    the old default (back 0.9, side 0.45, heading along the slot) is outside that cone."""
+    st = StagingSettings()
+    p = RobotParams()
+    slots = slot_poses(np.array([0.5, -1.0, 2.0, 0.0]), 4, p, p)
+    toe = np.radians(st.toe_deg)
+    tuning = DockingTuning()
+    for pose, slot in zip(staging_poses(slots, st.back, st.side, toe), slots, strict=True):
+        local = state_in_frame(np.array([*pose, 0.0]), slot)
+        assert np.sign(local[2]) == -np.sign(local[1])  # turned in, towards the line
+        local[1] += drift
+        assert can_enter_final(local, tuning), local
+    for pose, slot in zip(staging_poses(slots, 0.9, 0.45), slots, strict=True):
+        assert not can_enter_final(state_in_frame(np.array([*pose, 0.0]), slot), tuning)
+
+
+def test_each_link_lays_the_slots_behind_it_from_where_its_tail_stands():
+    """m2 docks 0.8° off the straight line (within tolerance): m3's slot becomes m2's true
+    docking target; m4, still on its way, is sent to its moved staging pose, m3, waiting, is
+    not (it is sent to dock)."""
+    c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 1},
+                {"id": "m3", "x": -2, "y": -1}, {"id": "m4", "x": -3, "y": 0}],
+               assembly={"strategy": "parallel", "staging": {"reached": 0.005}})
+    b = ChainBuilder(c, ["m1", "m2", "m3", "m4"])
+    q = q0s(c)
+    b.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    predicted = dict(b.slots)
+    target = docking_target(q["m1"], c.robot, c.robot)
+    bent = np.array([target[0], target[1], target[2] + np.radians(0.8), 0.0])
+    out = b.step(4, 0.2, {"m1": state("m1", q["m1"], step=4),
+                          "m2": state("m2", bent, "docked", "m1", step=4),
+                          "m3": state("m3", q["m3"], "waiting", step=4),
+                          "m4": state("m4", q["m4"], "staging", step=4)})
+    assert "m2" in b.confirmed
+    assert np.allclose(b.slots["m3"], docking_target(bent, c.robot, c.robot))
+    assert not np.allclose(b.slots["m3"], predicted["m3"])
+    assert np.allclose(b.slots["m2"], predicted["m2"])  # the link made keeps its slot
+    assert assigns(out) == [("m4", "stage", "m3"), ("m3", "dock", "m2")]
+    pose = next(a.pose for a in out if a.kind == "assign" and a.module == "m4")
+    assert np.allclose(pose, b.staging["m4"])
 
 
 def test_a_false_docking_claim_is_a_fault_not_a_link():
