@@ -35,11 +35,13 @@ def slot_poses(q_head: np.ndarray, n_slots: int, head: RobotParams, follower: Ro
     return out
 
 
-def staging_poses(slots: np.ndarray, back: float, side: float, toe: float = 0.0
-                  ) -> np.ndarray:
+def staging_poses(slots: np.ndarray, back: float, side: float, toe: float = 0.0,
+                  first: int = 0) -> np.ndarray:
     """Staging poses [x, y, heading] (n, 3) for slots (n, 3) (:func:`slot_poses`): each slot
-    moved ``back`` against its heading and ``side`` across it, to the left for the first slot,
-    the right for the second, and so on, and turned ``toe`` [rad] towards the chain's line.
+    moved ``back`` against its heading and ``side`` across it, to the left for the chain's
+    first slot, the right for the second, and so on, and turned ``toe`` [rad] towards the
+    chain's line. ``first``: the chain's index of ``slots[0]`` (0: the head's follower), so
+    that slots laid behind a part of the chain keep their sides.
 
     Turned in, a follower waiting there sees its way in as the docking controller's straight
     final stage does (``DockingTuning.enter_heading_deg``): it comes in at once, even when the
@@ -53,7 +55,7 @@ def staging_poses(slots: np.ndarray, back: float, side: float, toe: float = 0.0
     """
     slots = np.asarray(slots, dtype=float).reshape(-1, 3)
     c, s = np.cos(slots[:, 2]), np.sin(slots[:, 2])
-    sign = np.where(np.arange(len(slots)) % 2 == 0, 1.0, -1.0)
+    sign = np.where((first + np.arange(len(slots))) % 2 == 0, 1.0, -1.0)
     out = slots.copy()
     out[:, 0] += -back * c - sign * side * s
     out[:, 1] += -back * s + sign * side * c
@@ -239,23 +241,24 @@ def blocked_slot(order: Sequence[str], first: int, q: Mapping[str, np.ndarray],
 
 def clear_staging(slots: np.ndarray, back: float, side: float, q: Mapping[str, np.ndarray],
                   robots: Mapping[str, RobotParams], slot_robot: RobotParams,
-                  obstacles: Sequence[str], toe: float = 0.0) -> np.ndarray:
+                  obstacles: Sequence[str], toe: float = 0.0, first: int = 0) -> np.ndarray:
     """:func:`staging_poses` of ``slots`` (n, 3), each moved out of the way of the
     ``obstacles`` where one blocks its run in (:data:`STAGING_RUN`): to the first of
     :data:`STAGING_WIDEN` (own side, then the other) whose run is clear and that keeps
     :data:`STAGING_APART` from the other staging poses; left where it is when none is.
+    ``toe`` and ``first`` as for :func:`staging_poses`.
 
     A follower drives to its staging pose with the docking controller, which first makes for
     a point its pre-dock distance behind it: a lost body there is a target it can never reach
     (it detours past the body, turns back for the point and meets the body again)."""
-    poses = staging_poses(slots, back, side, toe)
+    poses = staging_poses(slots, back, side, toe, first)
     if not obstacles:
         return poses
     for j in range(len(poses)):
         if not run_blocked(poses[j], slot_robot, STAGING_RUN, q, robots, obstacles):
             continue
         others = np.delete(poses[:, :2], j, axis=0)
-        own = 1.0 if j % 2 == 0 else -1.0
+        own = 1.0 if (first + j) % 2 == 0 else -1.0
         for sign in (own, -own):
             for k in STAGING_WIDEN:
                 cand = staging_poses(slots[j:j + 1], back, sign * k * side, toe)[0]

@@ -434,7 +434,7 @@ class ChainBuilder:
         self.slots.update({f: [float(c) for c in p] for f, p in zip(rest, slots, strict=True)})
         _, robots, _, lost = self._plan_inputs()
         poses = clear_staging(slots, st.back, st.side, where, robots, self.config.robot, lost,
-                              toe=math.radians(st.toe_deg))
+                              toe=math.radians(st.toe_deg), first=len(chain) - 1)
         kept = {f: p for f, p in self.staging.items() if f in chain}
         return kept | {f: [float(c) for c in p] for f, p in zip(rest, poses, strict=True)}
 

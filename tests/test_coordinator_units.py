@@ -200,7 +200,7 @@ def test_each_link_lays_the_slots_behind_it_from_where_its_tail_stands():
     b = ChainBuilder(c, ["m1", "m2", "m3", "m4"])
     q = q0s(c)
     b.step(0, 0.0, {m: state(m, q[m]) for m in q})
-    predicted = dict(b.slots)
+    predicted, staged = dict(b.slots), dict(b.staging)
     target = docking_target(q["m1"], c.robot, c.robot)
     bent = np.array([target[0], target[1], target[2] + np.radians(0.8), 0.0])
     out = b.step(4, 0.2, {"m1": state("m1", q["m1"], step=4),
@@ -214,6 +214,8 @@ def test_each_link_lays_the_slots_behind_it_from_where_its_tail_stands():
     assert assigns(out) == [("m4", "stage", "m3"), ("m3", "dock", "m2")]
     pose = next(a.pose for a in out if a.kind == "assign" and a.module == "m4")
     assert np.allclose(pose, b.staging["m4"])
+    for m in ("m3", "m4"):  # each keeps its side of the line, moved by the bend alone
+        assert 0.001 < np.hypot(*np.subtract(b.staging[m][:2], staged[m][:2])) < 0.05
 
 
 def test_a_false_docking_claim_is_a_fault_not_a_link():
