@@ -291,7 +291,9 @@ class ModuleSpec(_Strict):
 class StagingSettings(_Strict):
     """A follower's staging pose (parallel assembly): its slot in the final chain moved
     ``back`` along the slot's heading and ``side`` to one side, alternating sides along the
-    chain so that neighbours' approach corridors stay clear."""
+    chain so that neighbours' approach corridors stay clear, and turned ``toe_deg`` towards
+    the chain's line. The defaults put it inside the docking controller's straight-in cone
+    (DESIGN §5): from there a follower docks without a manoeuvre."""
 
     back: float = Field(1.1, gt=0, le=5, description="behind the slot [m]")
     side: float = Field(0.3, ge=0, le=5, description="beside the slot, alternating [m]")

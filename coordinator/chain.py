@@ -419,20 +419,18 @@ class ChainBuilder:
         """Each follower's staging pose (world [x, y, heading]) near its slot in the final
         chain, and its slot (:attr:`slots`). The slots are laid behind the chain assembled so
         far — the head alone at first, which stays put, each link adding a known offset — from
-        where its tail truly stands: a dock within tolerance bends the chain by a fraction of
-        a degree, which over a dozen links would put the last slots centimetres off the line
-        predicted from the head alone. The assembled followers keep theirs."""
+        where its tail truly stands: a dock within tolerance leaves the tail's body angle up to
+        a few degrees, so slots predicted from the head alone drift centimetres off the chain
+        a few links down. The assembled followers keep theirs."""
         if len(self.order) < 2:
             return {}
         st = self.config.assembly.staging
         chain = self.assembled_chain()
         tail, rest = chain[-1], self.order[len(chain):]
-        where = self._where()
-        slots = slot_poses(where[tail], len(rest), self.config.robot_for(tail),
-                           self.config.robot)
+        _, robots, where, lost = self._plan_inputs()
+        slots = slot_poses(where[tail], len(rest), robots[tail], self.config.robot)
         self.slots = {f: p for f, p in self.slots.items() if f in chain}
         self.slots.update({f: [float(c) for c in p] for f, p in zip(rest, slots, strict=True)})
-        _, robots, _, lost = self._plan_inputs()
         poses = clear_staging(slots, st.back, st.side, where, robots, self.config.robot, lost,
                               toe=math.radians(st.toe_deg), first=len(chain) - 1)
         kept = {f: p for f, p in self.staging.items() if f in chain}
