@@ -16,6 +16,7 @@ import pytest
 import yaml
 from test_chaos import free_chaos_port, processes_of  # tests/ is on pytest's path
 
+from artpark_core.kinematics import state_in_frame
 from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import ModuleState
@@ -81,19 +82,22 @@ def test_a_lost_body_on_a_slot_or_its_approach_blocks_it() -> None:
                         ["x"]) is None
 
 
-def test_a_staging_pose_whose_run_in_a_lost_body_blocks_moves_out_of_its_way() -> None:
+@pytest.mark.parametrize("back, side, toe_deg", [(0.9, 0.45, 0.0), (1.1, 0.3, 25.0)])
+def test_a_staging_pose_whose_run_in_a_lost_body_blocks_moves_out_of_its_way(
+        back: float, side: float, toe_deg: float) -> None:
     p = RobotParams()
     q = {"a": np.zeros(4)}
     robots = {"a": p, "x": p}
     slots = slot_poses(q["a"], 4, p, p)
-    plain = staging_poses(slots, 0.9, 0.45)
-    assert np.array_equal(clear_staging(slots, 0.9, 0.45, q, robots, p, []), plain)
+    toe = np.radians(toe_deg)
+    plain = staging_poses(slots, back, side, toe)
+    assert np.array_equal(clear_staging(slots, back, side, q, robots, p, [], toe), plain)
     for j in range(4):
-        for back in (0.0, 0.4, 0.8):  # on the pose, on the run in, at the pre-dock point
+        for run in (0.0, 0.4, 0.8):  # on the pose, on the run in, at the pre-dock point
             x, y, h = plain[j]
-            q["x"] = np.array([x - back * np.cos(h), y - back * np.sin(h), h, 0.0])
+            q["x"] = np.array([x - run * np.cos(h), y - run * np.sin(h), h, 0.0])
             assert run_blocked(plain[j], p, STAGING_RUN, q, robots, ["x"])
-            got = clear_staging(slots, 0.9, 0.45, q, robots, p, ["x"])
+            got = clear_staging(slots, back, side, q, robots, p, ["x"], toe)
             for k in range(4):
                 if run_blocked(plain[k], p, STAGING_RUN, q, robots, ["x"]):
                     assert not run_blocked(got[k], p, STAGING_RUN, q, robots, ["x"]), (j, k)
@@ -101,9 +105,12 @@ def test_a_staging_pose_whose_run_in_a_lost_body_blocks_moves_out_of_its_way() -
                     assert gaps.min() >= STAGING_APART - 1e-12
                 else:
                     assert np.array_equal(got[k], plain[k])
-            assert np.array_equal(got[:, 2], plain[:, 2])  # headings kept: docks as before
+                # turned in by toe from whichever side it ended on (toe 0: along the slot)
+                local = state_in_frame(np.array([*got[k], 0.0]), slots[k])
+                assert abs(local[2]) == pytest.approx(toe, abs=1e-12)
+                assert toe == 0 or np.sign(local[2]) == -np.sign(local[1])
     q["x"] = np.array([plain[1, 0] + 1.5, plain[1, 1] - 1.5, 0.0, 0.0])  # out of the way
-    assert np.array_equal(clear_staging(slots, 0.9, 0.45, q, robots, p, ["x"]), plain)
+    assert np.array_equal(clear_staging(slots, back, side, q, robots, p, ["x"], toe), plain)
 
 
 def test_a_replan_stages_the_next_follower_clear_of_the_lost_body() -> None:
