@@ -436,6 +436,11 @@ class ChainBuilder:
         kept = {f: p for f, p in self.staging.items() if f in chain}
         return kept | {f: [float(c) for c in p] for f, p in zip(rest, poses, strict=True)}
 
+    def lay_out(self) -> None:
+        """The slots and staging poses laid behind the chain as it stands (a coordinator that
+        takes a run over, once it has filled :attr:`last` and :attr:`confirmed`)."""
+        self.staging = self._staging_poses()
+
     def _reslot(self) -> list[Action]:
         """A link was made: the slots behind it from where the new tail truly stands
         (:meth:`_staging_poses`); the followers still on their way to a staging pose that

@@ -265,6 +265,7 @@ class Coordinator:
                     b.staged.add(m)
         for m, o in heard.items():
             b.last.setdefault(m, o)
+        b.lay_out()
         last_step = max(st.state.step for st in with_state.values() if st.state is not None)
         gap = max((st.hub_lost_for or 0.0) for st in statuses.values())
         b.gone = {m for m in self.ids if m not in with_state}

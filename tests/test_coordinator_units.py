@@ -218,6 +218,26 @@ def test_each_link_lays_the_slots_behind_it_from_where_its_tail_stands():
         assert 0.001 < np.hypot(*np.subtract(b.staging[m][:2], staged[m][:2])) < 0.05
 
 
+def test_a_builder_that_takes_over_lays_the_slots_behind_the_chain_as_it_stands():
+    c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 1},
+                {"id": "m3", "x": -2, "y": -1}], assembly={"strategy": "parallel"})
+    done = ChainBuilder(c, ["m1", "m2", "m3"])
+    q = q0s(c)
+    target = docking_target(q["m1"], c.robot, c.robot)
+    bent = np.array([target[0], target[1], target[2] + np.radians(0.8), np.radians(2.0)])
+    done.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    done.step(1, 0.05, {"m1": state("m1", q["m1"], step=1),
+                        "m2": state("m2", bent, "docked", "m1", step=1),
+                        "m3": state("m3", q["m3"], "waiting", step=1)})
+    b = ChainBuilder(c, ["m1", "m2", "m3"])  # what a take-over builds, then fills
+    b.confirmed = dict(done.confirmed)
+    b.last = dict(done.last)
+    assert not np.allclose(b.slots["m3"], done.slots["m3"])  # laid from the head alone
+    b.lay_out()
+    assert np.allclose(b.slots["m3"], docking_target(bent, c.robot, c.robot))
+    assert np.allclose(b.staging["m3"], done.staging["m3"])
+
+
 def test_a_false_docking_claim_is_a_fault_not_a_link():
     c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}])
     b = ChainBuilder(c, ["m1", "m2"])
