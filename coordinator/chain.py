@@ -446,12 +446,13 @@ class ChainBuilder:
         (:meth:`_staging_poses`); the followers still on their way to a staging pose that
         moved by more than ``staging.reached`` are sent to the new one (one standing there
         already stays: it comes in from there, turned in as it is)."""
-        old, self.staging = self.staging, self._staging_poses()
+        old = self.staging
+        self.lay_out()
         reached = self.config.assembly.staging.reached
         out: list[Action] = []
         for f in self.order[len(self.assembled_chain()):]:
             if (f in self.staged and f not in self.assigned and not self.waiting(f)
-                    and f in old and math.dist(old[f][:2], self.staging[f][:2]) > reached):
+                    and math.dist(old[f][:2], self.staging[f][:2]) > reached):
                 out.extend(self._stage(f, self.leader_of[f], f"{f} stages anew"))
         return out
 
