@@ -252,6 +252,22 @@ def docking_target(q_leader: np.ndarray, leader: RobotParams, follower: RobotPar
     return np.stack([rf[..., 0] - back * c, rf[..., 1] - back * s, rf[..., 2]], axis=-1)
 
 
+def slot_poses(q_head: np.ndarray, n_slots: int, head: RobotParams, follower: RobotParams
+               ) -> np.ndarray:
+    """P poses [x, y, heading] (n_slots, 3) of slots 1..n_slots behind a head at ``q_head``
+    (4,), for followers of geometry ``follower`` docked straight (φ = 0): each slot the
+    docking target (:func:`docking_target`) of the module in the slot before it — the layout
+    of a straight chain."""
+    out = np.zeros((n_slots, 3))
+    q = np.asarray(q_head, dtype=float)
+    params = head
+    for j in range(n_slots):
+        out[j] = docking_target(q, params, follower)
+        q = np.array([out[j, 0], out[j, 1], out[j, 2], 0.0])
+        params = follower
+    return out
+
+
 def beacons_in_target(leader: RobotParams, follower: RobotParams) -> np.ndarray:
     """The leader's beacons in the target frame it offers ``follower``: (3, 2).
 

@@ -238,7 +238,7 @@ def _state(msg: ModuleState, b: Bounds) -> None:
     if (msg.phase == "docked") != (msg.docked_to is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: phase {msg.phase} with docked_to "
                                      f"{msg.docked_to!r}")
-    if msg.phase in ("docking", "staging", "waiting") and msg.leader is None:
+    if msg.phase == "docking" and msg.leader is None:
         raise Rejected(INCONSISTENT, f"{_who(msg)}: {msg.phase} without a leader")
     _pose(msg.q, b, me, msg.sim_time, msg)
 
@@ -333,8 +333,13 @@ def _assignment(msg: Assignment, b: Bounds) -> None:
     _known([msg.to, msg.leader], b, "addressee or leader", msg)
     if msg.leader == msg.to:
         raise Rejected(SELF_REFERENCE, f"{_who(msg)}: {msg.to} to dock to itself")
-    if (msg.task in ("dock", "stage", "undock")) != (msg.leader is not None):
+    if msg.task in ("dock", "undock") and msg.leader is None or (
+            msg.task not in ("dock", "stage", "undock") and msg.leader is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with leader {msg.leader!r}")
+    if msg.task != "undock" and (msg.distance is not None or msg.speed is not None):
+        raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with a back-out")
+    if (msg.distance is None) != (msg.speed is None):
+        raise Rejected(INCONSISTENT, f"{_who(msg)}: a back-out needs both distance and speed")
     if (msg.task == "stage") != (msg.pose is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with pose {msg.pose!r}")
     if msg.pose is not None:

@@ -39,8 +39,9 @@ from pydantic import (
 from artpark_core.avoidance import AvoidanceSettings
 from artpark_core.controllers import make_controller
 from artpark_core.estimation import DEFAULT_ESTIMATOR, ESTIMATORS
+from artpark_core.kinematics import slot_poses
 from artpark_core.robot import ParamError, RobotParams
-from artpark_core.scatter import ScatterError, scatter_poses
+from artpark_core.scatter import ScatterError, check_scatter, scatter_poses
 from artpark_protocol.errors import UserError
 from artpark_protocol.ids import ID_PATTERN, MAX_MODULES, RESERVED
 
@@ -368,6 +369,122 @@ def expand_scatter(modules: Any, robot: Any) -> list[dict[str, Any]]:
         raise ValueError(f"modules.scatter.{exc.field}: {exc.message}") from None
 
 
+def expand_start(start: Any, robot: Any) -> list[dict[str, Any]]:
+    """The module list a ``start: {chain: ...}`` section stands for (``robot``: the config's
+    raw robot section); ValueError ``start.FIELD: ...`` naming what is wrong."""
+    try:
+        spec = StartSettings.model_validate(start)
+    except ValidationError as exc:
+        raise ValueError(f"start.{first_error(exc)}") from None
+    try:
+        params = ROBOT_ADAPTER.validate_python(robot if robot is not None else {})
+    except ValidationError as exc:
+        raise ValueError(f"robot.{first_error(exc)}") from None
+    return spec.module_specs(params)
+
+
+def _laid_by(modules: Any, start: Any) -> bool:
+    """Whether ``modules`` is what ``start`` lays (a config dumped and read back)."""
+    try:
+        return bool(modules == expand_start(start, None)) or (
+            isinstance(modules, list) and [m.get("id") for m in modules if isinstance(m, dict)]
+            == list(start.get("chain", [])) and all(
+                isinstance(m, dict) and set(m) >= {"x", "y"} for m in modules))
+    except (ValueError, AttributeError):
+        return False
+
+
+def check_scenario(config: SwarmConfig) -> None:
+    """ValueError ``scenario.J.KIND.FIELD: ...`` for a scenario that cannot run, as far as the
+    config tells before the run: an unknown module, one listed twice, a split of a link that
+    is not there, a disperse of a module that is docked at that point, a region too small for
+    the modules at that separation. The links are followed phase by phase from the start; after
+    an assemble phase of order auto they are not known (every module is in the chain)."""
+    ids = config.module_ids
+    links: set[tuple[str, str]] | None = set(config.start_links())
+    """the links standing before the phase (None: every module linked, order unknown)"""
+    assert config.scenario is not None
+    for j, phase in enumerate(config.scenario):
+        where = f"scenario.{j}.{phase.kind}"
+
+        def known(mid: str, field: str, where: str = where) -> None:
+            if mid not in ids:
+                raise ValueError(f"{where}.{field}: unknown module {mid!r}")
+
+        spec = phase.spec
+        if isinstance(spec, AssemblePhase):
+            if spec.head != "auto":
+                known(spec.head, "head")
+            if spec.order != "auto":
+                for i, mid in enumerate(spec.order):
+                    known(mid, f"order.{i}")
+                    if mid in spec.order[:i]:
+                        raise ValueError(f"{where}.order.{i}: {mid!r} listed twice")
+                missing = [m for m in ids if m not in spec.order]
+                if missing:
+                    raise ValueError(f"{where}.order: missing {', '.join(missing)}")
+                if spec.head != "auto" and spec.order[0] != spec.head:
+                    raise ValueError(f"{where}.order.0: {spec.order[0]!r} is not the head "
+                                     f"{spec.head!r}")
+                pairs = set(zip(spec.order[1:], spec.order, strict=False))
+                for f, lead in sorted(links or ()):
+                    if (f, lead) not in pairs:
+                        raise ValueError(f"{where}.order: {f} is docked to {lead} at this point, "
+                                         f"which the order does not keep (split it first)")
+                links = pairs
+            else:
+                links = None
+        elif isinstance(spec, SplitPhase):
+            if spec.at != "all":
+                for i, mid in enumerate(spec.at):
+                    known(mid, f"at.{i}")
+                    if mid in spec.at[:i]:
+                        raise ValueError(f"{where}.at.{i}: {mid!r} listed twice")
+                    if links is not None and mid not in {f for f, _ in links}:
+                        raise ValueError(f"{where}.at.{i}: {mid!r} is not docked to anything at "
+                                         f"this point")
+            links = set() if spec.at == "all" or links is None else split_links(links, spec.at)
+        elif isinstance(spec, DispersePhase):
+            movers = list(spec.modules) if spec.modules != "all" else (
+                [p.id for p in spec.poses] if spec.poses is not None else None)
+            for i, mid in enumerate(movers or []):
+                known(mid, f"modules.{i}" if spec.modules != "all" else f"poses.{i}.id")
+                if spec.modules != "all" and mid in spec.modules[:i]:
+                    raise ValueError(f"{where}.modules.{i}: {mid!r} listed twice")
+                linked = {m for link in links for m in link} if links is not None else set(ids)
+                if mid in linked:
+                    raise ValueError(f"{where}: {mid} is in a chain at this point (split it "
+                                     f"first)")
+            if spec.region is not None:
+                n = len(movers) if movers is not None else len(
+                    [m for m in ids if links is not None
+                     and m not in {x for link in links for x in link}])
+                if n == 0:
+                    raise ValueError(f"{where}: every module is in a chain at this point (split "
+                                     f"first)")
+                w, h = spec.region.area
+                try:
+                    check_scatter(n, w, h, spec.region.min_separation, config.robot)
+                except ScatterError as exc:
+                    field = "area" if exc.field == "n" else exc.field
+                    raise ValueError(f"{where}.region.{field}: {exc.message}") from None
+
+
+def split_links(links: set[tuple[str, str]], at: list[str]) -> set[tuple[str, str]]:
+    """``links`` without those of the followers ``at`` and of every follower docked behind
+    one of them."""
+    leader = dict(links)
+    behind = {f for f in leader if f in at}
+    grown = True
+    while grown:
+        grown = False
+        for f, lead in links:
+            if lead in behind and f not in behind:
+                behind.add(f)
+                grown = True
+    return {(f, lead) for f, lead in links if f not in behind}
+
+
 class AssemblySettings(_Strict):
     """The chain to build."""
 
@@ -382,6 +499,182 @@ class AssemblySettings(_Strict):
     )
     staging: StagingSettings = Field(default_factory=StagingSettings,
                                      description="where a follower waits before it docks")
+
+
+class HeadPose(_Strict):
+    """Where a starting chain's head stands: its P and heading (φ = 0)."""
+
+    x: float = Field(0.0, ge=-WORLD_BOUND, le=WORLD_BOUND, description="x of the head's P [m]")
+    y: float = Field(0.0, ge=-WORLD_BOUND, le=WORLD_BOUND, description="y of the head's P [m]")
+    psi_deg: float = Field(0.0, ge=-360, le=360, description="the head's heading ψ [deg]")
+
+
+class StartSettings(_Strict):
+    """A run that starts assembled: the modules ``chain`` (head first) docked in that order,
+    every joint straight and every pair of couplers meeting exactly, the head at
+    ``head_pose`` — instead of a module list (``modules`` is then left out: the modules are
+    the chain's, with the robot defaults)."""
+
+    chain: list[str] = Field(min_length=1, max_length=MAX_MODULES,
+                             description="module ids, head first, each once")
+    head_pose: HeadPose = Field(default_factory=HeadPose, description="the head's pose")
+
+    @field_validator("chain")
+    @classmethod
+    def _once(cls, chain: list[str]) -> list[str]:
+        for j, mid in enumerate(chain):
+            if not re.fullmatch(ID_PATTERN, mid):
+                raise ParamError(str(j), f"{mid!r} is not a module id ({ID_PATTERN})")
+            if mid in chain[:j]:
+                raise ParamError(str(j), f"{mid!r} listed twice")
+        return chain
+
+    def module_specs(self, robot: RobotParams) -> list[dict[str, Any]]:
+        """The modules as module-list entries, laid docked behind the head."""
+        import numpy as np
+
+        h = self.head_pose
+        q = np.array([h.x, h.y, math.radians(h.psi_deg), 0.0])
+        slots = slot_poses(q, len(self.chain) - 1, robot, robot)
+        poses = [(h.x, h.y, math.radians(h.psi_deg)), *(tuple(p) for p in slots)]
+        return [{"id": mid, "x": float(x), "y": float(y),
+                 "psi_deg": math.degrees(math.remainder(float(psi), math.tau)), "phi_deg": 0.0}
+                for mid, (x, y, psi) in zip(self.chain, poses, strict=True)]
+
+
+PhaseKind = Literal["assemble", "split", "disperse", "hold", "reassemble"]
+PHASE_KINDS: tuple[str, ...] = ("assemble", "split", "disperse", "hold", "reassemble")
+
+
+class AssemblePhase(_Strict):
+    """``assemble`` / ``reassemble``: build one chain of every module alive, as
+    ``assembly`` says (strategy, staging); ``order`` and ``head`` as there (auto: least travel
+    from where the modules stand now). Links that stand already must lie in the order."""
+
+    head: str = Field("auto", description="module id of the chain's head, or auto")
+    order: list[str] | Literal["auto"] = Field(
+        "auto", description="every module id once, head first, or auto (least travel)")
+    time_limit: float | None = Field(None, gt=0, le=MAX_WAIT * 100,
+                                     description="sim seconds the phase may take (None: up to "
+                                                 "sim.duration)")
+
+
+class SplitPhase(_Strict):
+    """``split``: undock at the given links (``at``: the followers whose link to their leader
+    opens, or ``all``). Every module docked behind a split follower comes off too (a docked
+    part of a chain does not drive as one). Each follower backs straight out along its
+    leader's rear heading until ``clearance`` lies between it and the module ahead, all at
+    once, the farthest at ``speed``."""
+
+    at: list[str] | Literal["all"] = Field("all", description="followers to undock, or all")
+    clearance: float = Field(0.3, gt=0, le=5, description="gap left between two modules [m]")
+    speed: float = Field(0.15, gt=0, le=5, description="reverse speed of the farthest [m/s]")
+    time_limit: float | None = Field(None, gt=0, le=MAX_WAIT * 100,
+                                     description="sim seconds the phase may take")
+
+
+class DisperseTarget(_Strict):
+    """One module's goal in a ``disperse`` phase: its P and heading."""
+
+    id: str = Field(pattern=ID_PATTERN, description="module id")
+    x: float = Field(ge=-WORLD_BOUND, le=WORLD_BOUND, description="x of P [m]")
+    y: float = Field(ge=-WORLD_BOUND, le=WORLD_BOUND, description="y of P [m]")
+    psi_deg: float = Field(0.0, ge=-360, le=360, description="heading ψ [deg]")
+
+
+class DisperseRegion(_Strict):
+    """Goals drawn at random (as a scatter, :mod:`artpark_core.scatter`) in ``area`` centred at
+    ``centre``, ``min_separation`` apart, from ``seed`` (None: from sim.seed and the phase's
+    place); each module takes one by least total travel."""
+
+    area: tuple[float, float] = Field(description="[width, height] [m]")
+    centre: tuple[float, float] = Field((0.0, 0.0), description="[x, y] of its centre [m]")
+    min_separation: float = Field(1.2, gt=0, le=100,
+                                  description="least distance between two goals' P [m]")
+    seed: int | None = Field(None, ge=0, description="seed of the draw")
+
+    @field_validator("area")
+    @classmethod
+    def _area(cls, area: tuple[float, float]) -> tuple[float, float]:
+        for side in area:
+            if not 0 < side <= MAX_SCATTER_AREA:
+                raise ValueError(f"each side must be > 0 and at most {MAX_SCATTER_AREA:g} m, "
+                                 f"got {side:g}")
+        return area
+
+    @field_validator("centre")
+    @classmethod
+    def _centre(cls, centre: tuple[float, float]) -> tuple[float, float]:
+        if any(abs(c) > WORLD_BOUND for c in centre):
+            raise ValueError(f"must lie within {WORLD_BOUND:g} m of the origin")
+        return centre
+
+
+class DispersePhase(_Strict):
+    """``disperse``: ``modules`` (or every one standing free: in no link) drive to their
+    goals — ``poses``, or drawn in ``region`` — with the docking controller aimed at each goal
+    and the safety filter on, and stand there."""
+
+    modules: list[str] | Literal["all"] = Field("all", description="who disperses")
+    poses: list[DisperseTarget] | None = Field(None, description="each module's goal")
+    region: DisperseRegion | None = Field(None, description="goals drawn in a region")
+    time_limit: float | None = Field(None, gt=0, le=MAX_WAIT * 100,
+                                     description="sim seconds the phase may take")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> DispersePhase:
+        if (self.poses is None) == (self.region is None):
+            raise ValueError("give either poses or region")
+        if self.poses is not None:
+            ids = [p.id for p in self.poses]
+            for j, mid in enumerate(ids):
+                if mid in ids[:j]:
+                    raise ParamError(f"poses.{j}.id", f"{mid!r} listed twice")
+            if self.modules != "all" and sorted(self.modules) != sorted(ids):
+                raise ParamError("poses", "must give a goal for each of modules, no more")
+        return self
+
+
+class HoldPhase(_Strict):
+    """``hold``: every module stands still for ``time``."""
+
+    time: float = Field(gt=0, le=MAX_WAIT * 100, description="sim seconds to wait")
+
+
+PHASE_MODELS: dict[str, type[BaseModel]] = {
+    "assemble": AssemblePhase, "reassemble": AssemblePhase, "split": SplitPhase,
+    "disperse": DispersePhase, "hold": HoldPhase}
+
+
+class PhaseSpec(_Strict):
+    """One phase of a scenario: a mapping of one phase kind to its settings, e.g.
+    ``{split: {at: all}}`` or ``{hold: {time: 2}}``."""
+
+    kind: PhaseKind = Field(description="the phase (the mapping's one key)")
+    spec: AssemblePhase | SplitPhase | DispersePhase | HoldPhase = Field(
+        description="its settings (the key's value)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_kind(cls, data: Any) -> Any:
+        if isinstance(data, dict) and set(data) == {"kind", "spec"}:
+            data = {data["kind"]: data["spec"]}  # (a dumped config read back)
+        if isinstance(data, str) and data in PHASE_KINDS:
+            data = {data: {}}
+        if not isinstance(data, dict) or len(data) != 1:
+            raise ValueError(f"a phase is one of {', '.join(PHASE_KINDS)} with its settings, "
+                             f"e.g. {{hold: {{time: 2}}}}")
+        (kind, spec), = data.items()
+        if kind not in PHASE_MODELS:
+            raise ValueError(f"unknown phase {kind!r} (one of {', '.join(PHASE_KINDS)})")
+        try:
+            model = PHASE_MODELS[kind].model_validate({} if spec is None else spec)
+        except ValidationError as exc:
+            raise ValueError(f"{kind}.{first_error(exc)}") from None
+        return {"kind": kind, "spec": model}
+
+    def model_dump_phase(self) -> dict[str, Any]:
+        return {self.kind: self.spec.model_dump(mode="json")}
 
 
 class SupervisionSettings(_Strict):
@@ -434,6 +727,13 @@ class SwarmConfig(_Strict):
     supervision: SupervisionSettings = Field(
         default_factory=SupervisionSettings,
         description="restarts of lost processes by 'up'")
+    start: StartSettings | None = Field(
+        None, description="start assembled: {chain: [ids, head first], head_pose: {x, y, "
+                          "psi_deg}} instead of modules")
+    scenario: list[PhaseSpec] | None = Field(
+        None, min_length=1, max_length=1000,
+        description="phases run in order, each a mapping of one kind (assemble, split, "
+                    "disperse, hold, reassemble) to its settings; none: one assemble phase")
 
     _robots: dict[str, RobotParams] = PrivateAttr(default_factory=dict)
 
@@ -443,6 +743,11 @@ class SwarmConfig(_Strict):
         """``modules: {scatter: ...}`` becomes the module list it stands for."""
         if isinstance(data, dict) and isinstance(data.get("modules"), dict):
             data = {**data, "modules": expand_scatter(data["modules"], data.get("robot"))}
+        if isinstance(data, dict) and data.get("start") is not None:
+            if "modules" in data and not _laid_by(data["modules"], data["start"]):
+                raise ValueError("start: give the modules either as modules or as "
+                                 "start.chain, not both")
+            data = {**data, "modules": expand_start(data["start"], data.get("robot"))}
         return data
 
     @model_validator(mode="after")
@@ -484,7 +789,22 @@ class SwarmConfig(_Strict):
             if a.head != "auto" and a.order[0] != a.head:
                 raise ValueError(f"assembly.order.0: {a.order[0]!r} is not the head {a.head!r}")
         self._check_registries()
+        if self.scenario is not None:
+            check_scenario(self)
         return self
+
+    def phases(self) -> list[PhaseSpec]:
+        """The scenario's phases (without ``scenario:``, one ``assemble`` phase as
+        ``assembly`` says)."""
+        if self.scenario is not None:
+            return list(self.scenario)
+        a = self.assembly
+        return [PhaseSpec.model_validate({"assemble": {"head": a.head, "order": a.order}})]
+
+    def start_links(self) -> list[tuple[str, str]]:
+        """(follower, leader) of every link the run starts with (``start.chain``)."""
+        chain = self.start.chain if self.start is not None else []
+        return list(zip(chain[1:], chain, strict=False))
 
     def _check_registries(self) -> None:
         try:

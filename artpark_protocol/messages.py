@@ -3,8 +3,9 @@
 Every message carries the :class:`Header` — its sender's swarm and id, the step and the sim time
 it belongs to — and travels on one key of :mod:`artpark_protocol.keys`; :func:`decode` checks
 that the payload fits the key (model, swarm, sender, addressee). Words: an :class:`Assignment`
-gives a module a **task** (idle, dock, hold); a :class:`ModuleState` reports its **phase**, what
-it is doing about it (idle, docking, docked, holding).
+gives a module a **task** (idle, dock, hold, stage, undock); a :class:`ModuleState` reports
+its **phase**, what it is doing about it (idle, docking, docked, holding, staging, waiting,
+undocking).
 """
 
 from __future__ import annotations
@@ -45,11 +46,11 @@ FloatNaN = Annotated[
 
 Task = Literal["idle", "dock", "hold", "stage", "undock"]
 """What the coordinator asks of a module: stand still, dock to a leader, hold still (head),
-drive to a staging pose near its slot and wait there until its leader stands (parallel
-assembly)."""
-Phase = Literal["idle", "docking", "docked", "holding", "staging", "waiting"]
+drive to a pose and wait there (a staging pose near its slot until its leader stands, in
+parallel assembly; a goal of a disperse phase), open the latch to its leader (and back out)."""
+Phase = Literal["idle", "docking", "docked", "holding", "staging", "waiting", "undocking"]
 """What a module is doing: nothing, docking, docked (attached), holding (the head), driving to
-its staging pose, waiting there."""
+a pose (staging), standing there (waiting), backing out of a link (undocking)."""
 
 Id = Annotated[str, Field(pattern=ID_PATTERN)]
 
@@ -128,6 +129,21 @@ class ResumeRecord(_Strict):
     gap: float
 
 
+class PhaseRecord(_Strict):
+    """One phase of a scenario: its kind, when it started and ended [sim s] (None: not yet),
+    whether it did what it set out to (None: not over), the docks confirmed and the
+    collisions recorded within it, and why it ended."""
+
+    index: int = Field(ge=0)
+    kind: str
+    start: float
+    end: float | None = None
+    ok: bool | None = None
+    docks: int = 0
+    collisions: int = 0
+    reason: str = ""
+
+
 class Ledger(_Strict):
     """The run's records so far: what the chain message carries (so that a restarted
     coordinator can take the run over from the swarm) and the result reports."""
@@ -141,6 +157,8 @@ class Ledger(_Strict):
     replans: list[ReplanRecord] = Field(default_factory=list)
     resumes: list[ResumeRecord] = Field(default_factory=list)
     """each time a restarted coordinator took the run over"""
+    phases: list[PhaseRecord] = Field(default_factory=list, max_length=1000)
+    """the scenario's phases begun so far"""
 
 
 
@@ -260,6 +278,10 @@ class Assignment(Header):
     leader: Id | None = None
     pose: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
     rank: int = Field(0, ge=0, le=1_000_000)
+    distance: float | None = Field(None, ge=0, le=100, allow_inf_nan=False)
+    """undock: how far [m] to back straight out once the latch opens (None: stand)"""
+    speed: float | None = Field(None, gt=0, le=10, allow_inf_nan=False)
+    """undock: at what speed [m/s] to back out"""
 
 
 class Chain(Header, Ledger):
@@ -327,6 +349,8 @@ class RunResult(Ledger):
 
     assembled: bool
     reason: str
+    ok: bool = False
+    """every phase did what it set out to (one assemble phase: assembled)"""
     chain: list[Id] = Field(default_factory=list)
     """confirmed so far, head first"""
     order: list[Id] = Field(default_factory=list)

@@ -31,15 +31,18 @@ def result_of(done: Event | None) -> RunResult | None:
 def build_summary(config: SwarmConfig, result: RunResult | None, pids: dict[str, int],
                   wall_time: float, recording: str) -> dict[str, Any]:
     """``summary.json``: the result's fields (empty ones without a result), every configured
-    module with its pid, the wall time and the recording's path. ``assembled``: every module
-    still alive is in one chain; ``full_chain``: assembled, and none was lost (``lost``, the
-    modules planned around; ``replans``, each new plan); ``clean``: assembled and no
+    module with its pid, the wall time and the recording's path. ``ok``: every phase of the
+    scenario did what it set out to (one assemble phase without ``scenario:``), each in
+    ``phases`` (kind, start, end, ok, docks, collisions, reason); ``assembled``: ok, and every
+    module still alive is in one chain at the end; ``full_chain``: assembled, and none was lost
+    (``lost``, the modules planned around; ``replans``, each new plan); ``clean``: ok and no
     collision on the way; ``dock_position_error_median``/``_p95`` over the run's docks [m]."""
     r = result or RunResult(assembled=False, reason="no result")
     data = r.model_dump(mode="json")
     modules = {m: {"pid": pids.get(m), **(data["modules"].get(m) or NO_MODULE_RESULT)}
                for m in config.module_ids}
     return {
+        "ok": r.ok,
         "assembled": r.assembled,
         "chain": data["chain"],
         "steps": r.steps,
@@ -54,7 +57,8 @@ def build_summary(config: SwarmConfig, result: RunResult | None, pids: dict[str,
         "full_chain": r.assembled and not r.lost,
         "replans": data["replans"],
         "resumes": data["resumes"],
-        "clean": r.assembled and not r.collisions,
+        "clean": r.ok and not r.collisions,
+        "phases": data["phases"],
         "recording": recording,
     }
 
@@ -80,7 +84,9 @@ def print_summary(summary: dict[str, Any], reason: str) -> None:
     from rich.text import Text
 
     con = Console()
-    t = Table(title=Text(f"{'ASSEMBLED' if summary['assembled'] else 'NOT assembled'}: "
+    title = "ASSEMBLED" if summary["assembled"] else (
+        "SCENARIO DONE" if summary.get("ok") else "NOT assembled")
+    t = Table(title=Text(f"{title}: "
                          f"{' <- '.join(summary['chain']) or '-'}"))
     for col in ("module", "pid", "docked to", "dock time [s]", "x [m]", "y [m]", "psi [deg]",
                 "phi [deg]"):
@@ -100,6 +106,13 @@ def print_summary(summary: dict[str, Any], reason: str) -> None:
         out.append(f"  dock position error: median "
                    f"{summary['dock_position_error_median'] * 1000:.2f} mm, p95 "
                    f"{summary['dock_position_error_p95'] * 1000:.2f} mm")
+    phases = summary.get("phases") or []
+    for p in phases if len(phases) > 1 else []:  # (one assemble phase: the table says it)
+        verdict = "ok" if p["ok"] else "FAILED" if p["ok"] is False else "not over"
+        span = f"{p['start']:.2f}-{p['end']:.2f} s" if p["end"] is not None else (
+            f"from {p['start']:.2f} s")
+        out.append(f"  phase {p['index'] + 1} {p['kind']}: {verdict}, {span}, {p['docks']} docks, "
+                   f"{p['collisions']} collisions: {p['reason']}")
     for fl in summary["faults"]:
         out.append(f"  fault: {fl['module']} {fl['kind']} at {fl['sim_time']:.2f} s")
     for c in summary.get("collisions", []):

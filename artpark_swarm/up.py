@@ -177,7 +177,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     if sup is not None:
         summary["restarts"] = dict(sup.restarts)
     write_json(run_dir / "summary.json", summary)
-    code = 0 if summary["assembled"] and not recording_lost else (130 if interrupted else 1)
+    code = 0 if summary["ok"] and not recording_lost else (130 if interrupted else 1)
     if failed is not None and not interrupted:
         code = 2 if failed.popen.returncode == 2 else 1
     run_info["finished"] = {

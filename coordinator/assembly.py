@@ -17,22 +17,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from artpark_core.avoidance import cover, cover_centres
-from artpark_core.kinematics import docking_target
+from artpark_core.kinematics import slot_poses
 from artpark_core.robot import RobotParams
-
-
-def slot_poses(q_head: np.ndarray, n_slots: int, head: RobotParams, follower: RobotParams
-               ) -> np.ndarray:
-    """P poses [x, y, heading] (n_slots, 3) of slots 1..n_slots behind a head at ``q_head``
-    (4,), for followers of geometry ``follower`` docked straight (φ = 0)."""
-    out = np.zeros((n_slots, 3))
-    q = np.asarray(q_head, dtype=float)
-    params = head
-    for j in range(n_slots):
-        out[j] = docking_target(q, params, follower)
-        q = np.array([out[j, 0], out[j, 1], out[j, 2], 0.0])
-        params = follower
-    return out
 
 
 def staging_poses(slots: np.ndarray, back: float, side: float, toe: float = 0.0,

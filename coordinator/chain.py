@@ -46,7 +46,7 @@ import numpy as np
 
 from artpark_core.contact import contacts
 from artpark_core.dock import check_dock
-from artpark_core.kinematics import docking_target, front_coupler, rear_coupler
+from artpark_core.kinematics import docking_target, front_coupler, rear_coupler, slot_poses
 from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import (
@@ -66,7 +66,6 @@ from coordinator.assembly import (
     clear_staging,
     in_the_way,
     plan_rest,
-    slot_poses,
 )
 
 RESTAGE_AFTER = 20.0
@@ -91,6 +90,8 @@ class Action:
     leader: str | None = None
     pose: list[float] | None = None
     rank: int = 0
+    distance: float | None = None
+    speed: float | None = None
     event: str = ""
     text: str = ""
     data: dict[str, Any] = field(default_factory=dict)
@@ -112,6 +113,10 @@ class ChainBuilder:
         """(follower, old leader) pairs a re-plan parted, exempt from contact until apart"""
         self.assigned: set[str] = set()
         self.confirmed: dict[str, DockRecord] = {}
+        """the links standing: each follower's dock (a link the run started with: at 0 s,
+        errors 0)"""
+        self.dock_log: list[DockRecord] = []
+        """every dock confirmed in the run, in time order (a link split later stays here)"""
         self.faults: list[FaultRecord] = []
         self.gone: set[str] = set()
         self.rejected: set[str] = set()
@@ -436,6 +441,38 @@ class ChainBuilder:
         kept = {f: p for f, p in self.staging.items() if f in chain}
         return kept | {f: [float(c) for c in p] for f, p in zip(rest, poses, strict=True)}
 
+    def carry_on(self, old: ChainBuilder, t: float) -> None:
+        """A new phase's plan takes over the run from ``old``: what is known of every module,
+        the records, the losses, and the links standing that this plan keeps (the new head
+        is told to hold at the next :meth:`step`)."""
+        self.last, self.dock_log = old.last, old.dock_log
+        self.faults, self.collisions = old.faults, old.collisions
+        self.replans, self.resumes = old.replans, old.resumes
+        self.lost, self.gone, self.rejected = old.lost, old.gone, old.rejected
+        self.touching, self.released = old.touching, set(old.released)
+        for f, d in old.confirmed.items():
+            if self.leader_of.get(f) == d.leader:
+                self.confirmed[f] = d
+                self.assigned.add(f)
+        self.lay_out()
+
+    def start_linked(self, links: Sequence[tuple[str, str]]) -> None:
+        """The run starts with these (follower, leader) links made (``start.chain``)."""
+        for f, lead in links:
+            self.confirmed[f] = DockRecord(follower=f, leader=lead, sim_time=0.0,
+                                           position_error=0.0, heading_error_deg=0.0)
+            self.assigned.add(f)
+        self.lay_out()
+
+    def unlink(self, f: str) -> None:
+        """The link of follower ``f`` is open: it stands free (it may touch its old leader's
+        coupler until they are apart)."""
+        d = self.confirmed.pop(f, None)
+        if d is not None:
+            self.released.add((f, d.leader))
+        for group in (self.assigned, self.staged, self.restaged):
+            group.discard(f)
+
     def lay_out(self) -> None:
         """The slots and staging poses laid behind the chain as it stands (a coordinator that
         takes a run over, once it has filled :attr:`last` and :attr:`confirmed`)."""
@@ -491,7 +528,7 @@ class ChainBuilder:
         if self.splitting:
             actions.extend(self._undocked(t, states))
             if self.splitting:
-                actions.extend(self._check_contacts(t))
+                actions.extend(self.check_contacts(t))
                 return actions
         for f, lead in self.leader_of.items():
             if (f in self.assigned and f not in self.confirmed and f not in self.rejected
@@ -522,7 +559,7 @@ class ChainBuilder:
                                       data={"follower": f, "leader": lead}))
                 if not self.parallel:
                     actions.extend(self._make_way(f))
-        actions.extend(self._check_contacts(t))
+        actions.extend(self.check_contacts(t))
         return actions
 
     def _stage(self, f: str, lead: str, what: str) -> list[Action]:
@@ -569,7 +606,7 @@ class ChainBuilder:
         return [(f, self.leader_of[f]) for f in self.order[1:] if f in self.assigned] + sorted(
             self.released)
 
-    def _check_contacts(self, t: float) -> list[Action]:
+    def check_contacts(self, t: float) -> list[Action]:
         ids = [m for m in self._ids if m in self.last]
         if len(ids) < 2:
             return []
@@ -614,6 +651,7 @@ class ChainBuilder:
             self.confirmed[f] = DockRecord(follower=f, leader=lead, sim_time=t,
                                            position_error=pos,
                                            heading_error_deg=math.degrees(head))
+            self.dock_log.append(self.confirmed[f])
             return [Action("event", event="docked",
                            text=f"{f} docked to {lead}: {pos * 1000:.2f} mm, "
                                 f"{math.degrees(head):.2f} deg", data=data)]
@@ -625,13 +663,16 @@ class ChainBuilder:
     def ledger(self) -> dict[str, Any]:
         """The run's records so far (what the chain message carries for a coordinator that
         takes over)."""
-        return {"docks": sorted(self.confirmed.values(), key=lambda d: d.sim_time),
+        return {"docks": list(self.dock_log),
                 "faults": list(self.faults), "collisions": list(self.collisions),
                 "lost": sorted(self.lost | self.gone), "replans": list(self.replans),
                 "resumes": list(self.resumes)}
 
-    def result(self, steps: int, sim_time: float, reason: str, **extra: Any) -> RunResult:
-        """The run's outcome as far as the coordinator knows it (the ``done`` event's data)."""
+    def result(self, steps: int, sim_time: float, reason: str, assembled: bool | None = None,
+               **extra: Any) -> RunResult:
+        """The run's outcome as far as the coordinator knows it (the ``done`` event's data);
+        ``assembled`` (None: this plan's chain is complete) and the rest of ``extra`` as the
+        caller knows them."""
         modules: dict[str, ModuleResult] = {}
         for mid in self.config.module_ids:
             s = self.last.get(mid)
@@ -646,7 +687,7 @@ class ChainBuilder:
                 rear_coupler=[float(c) for c in rear_coupler(q, p)],
             )
         return RunResult(
-            assembled=self.complete and not self.broken,
+            assembled=self.complete and not self.broken if assembled is None else assembled,
             reason=reason,
             chain=self.assembled_chain(),
             order=self.order,

@@ -91,9 +91,10 @@ class Hub:
         self.pub_clock.put(encode(Tick(**self.header(k), states=states)))
 
     def assign(self, k: int, module: str, task: Task, leader: str | None,
-               pose: list[float] | None = None, rank: int = 0) -> None:
+               pose: list[float] | None = None, rank: int = 0, distance: float | None = None,
+               speed: float | None = None) -> None:
         a = Assignment(**self.header(k), to=module, task=task, leader=leader, pose=pose,
-                       rank=rank)
+                       rank=rank, distance=distance, speed=speed)
         self.sent[module] = a
         self.pub_assign[module].put(encode(a))
 

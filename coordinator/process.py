@@ -22,18 +22,23 @@ import logging
 import time
 from collections.abc import Callable
 
-import numpy as np
-
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, LAUNCHER, RECORDER
 from artpark_protocol.keys import KeySpace
-from artpark_protocol.messages import FaultRecord, ModuleState, ResumeRecord, RunResult, Status
+from artpark_protocol.messages import (
+    FaultRecord,
+    ModuleState,
+    PhaseRecord,
+    ResumeRecord,
+    RunResult,
+    Status,
+)
 from artpark_protocol.runtime import Backoff, StopFlag
 from artpark_protocol.security import acl_config
 from artpark_protocol.transport import open_session
-from coordinator.assembly import plan_chain
 from coordinator.chain import Action, ChainBuilder
 from coordinator.hub import Hub
+from coordinator.scenario import Scenario
 
 LEAVE_TIMEOUT = 10.0
 """Wall seconds the coordinator, after ``done``, waits for the others to leave."""
@@ -44,7 +49,8 @@ PACE_SLICE = 0.1
 """With ``sim.realtime``: the longest single sleep [s] while waiting for a step's wall time."""
 
 
-LEDGER_EVENTS = frozenset({"docked", "fault", "collision", "replan", "rejoined", "resumed"})
+LEDGER_EVENTS = frozenset({"docked", "fault", "collision", "replan", "rejoined", "resumed",
+                           "undocked", "phase"})
 """Events after which the chain message (which carries the ledger) is published again."""
 
 
@@ -71,6 +77,10 @@ class Coordinator:
         self.recorder_given_up = False
         self.recorder_slow = False
         """the recorder did not catch up within rejoin_timeout: the clock no longer waits"""
+        self.scenario: Scenario | None = None
+        """the run's phases (:mod:`coordinator.scenario`), once it is under way"""
+        self.taken_phases: list[PhaseRecord] = []
+        """a resuming coordinator: the phases the ledger had begun"""
         self.prefill: dict[str, ModuleState] = {}
         """a resuming coordinator's first step: the states of that step the modules had made
         already (their status), which they do not send again"""
@@ -96,19 +106,13 @@ class Coordinator:
             backoff.wait()
         return [m for m in needed if m not in self.hub.members]
 
-    def plan(self) -> list[str]:
-        a = self.config.assembly
-        q0 = {m: np.asarray(self.config.module(m).q0()) for m in self.ids}
-        robots = {m: self.config.robot_for(m) for m in self.ids}
-        staging = (a.staging.back, a.staging.side)  # either strategy stages first
-        return plan_chain(self.ids, q0, robots, self.config.robot, a.head, a.order, staging)
-
     def publish(self, k: int, builder: ChainBuilder, actions: list[Action]) -> None:
         for a in actions:
             if a.kind == "assign":
                 assert a.module is not None and a.task is not None
                 if a.module not in builder.gone:
-                    self.hub.assign(k, a.module, a.task, a.leader, a.pose, a.rank)
+                    self.hub.assign(k, a.module, a.task, a.leader, a.pose, a.rank, a.distance,
+                                    a.speed)
         for a in actions:
             if a.kind == "event":
                 self.hub.event(k, a.event, a.text, a.data)
@@ -116,7 +120,9 @@ class Coordinator:
             self.publish_chain(k, builder)
 
     def publish_chain(self, k: int, builder: ChainBuilder) -> None:
-        self.hub.chain(k, builder.head, builder.links, builder.order, builder.ledger())
+        phases = self.scenario.records() if self.scenario is not None else []
+        self.hub.chain(k, builder.head, builder.links, builder.order,
+                       builder.ledger() | {"phases": phases})
 
     def gone(self, k: int, t: float, builder: ChainBuilder, m: str, kind: str, text: str
              ) -> None:
@@ -246,9 +252,13 @@ class Coordinator:
         chain = max(chains, key=lambda c: c.step)
         b = ChainBuilder(self.config, chain.order)
         b.started = True
-        b.confirmed = {d.follower: d for d in chain.docks}
         b.faults, b.collisions = list(chain.faults), list(chain.collisions)
         b.replans, b.resumes = list(chain.replans), list(chain.resumes)
+        b.dock_log = list(chain.docks)
+        links = set(chain.links)
+        b.confirmed = {d.follower: d for d in chain.docks if (d.follower, d.leader) in links}
+        b.start_linked([(f, lead) for f, lead in chain.links if f not in b.confirmed])
+        self.taken_phases = list(chain.phases)
         # a module the ledger lists as lost and that does not answer stays lost if it was given
         # up (planned out, or a passive link); one whose place was still kept gets it again
         b.lost = {m for m in chain.lost if m not in with_state
@@ -295,6 +305,7 @@ class Coordinator:
                 "event", event="resumed",
                 text=f"coordinator resumed the run at step {k} after {gap:.1f} s",
                 data={"step": k, "gap": gap})])
+            self.scenario = Scenario(self.config, builder=builder, ledger=self.taken_phases)
             for m in sorted(builder.gone - builder.lost):
                 self.gone(k, k * period, builder, m, "left", f"{m} did not come back")
         else:
@@ -310,9 +321,9 @@ class Coordinator:
                                   error=what)
                 self.hub.event(0, "timeout", what, {"missing": missing})
                 return result, 130 if self.stop else 1
-            order = self.plan()
-            builder = ChainBuilder(self.config, order)
-            self.log.info("chain plan: %s", " <- ".join(order))
+            self.scenario = Scenario(self.config)
+            builder = self.scenario.builder
+            self.log.info("chain plan: %s", " <- ".join(builder.order))
             self.publish_chain(0, builder)
             k = 0
         live = {m for m in self.ids if m in self.hub.members and m not in builder.gone}
@@ -358,21 +369,23 @@ class Coordinator:
                 self.joining.add(m)
                 self.publish(k, builder, builder.rejoin(m, t))
             self.expire(k, t, builder)
-            self.publish(k, builder, builder.step(k, t, got))
-            if builder.complete and not builder.broken:
-                reason = "assembled"
-                break
-            if builder.broken:
-                reason = "fault"
+            actions = self.scenario.step(k, t, got)
+            builder = self.scenario.builder  # (a new phase may plan anew)
+            self.publish(k, builder, actions)
+            if self.scenario.done:
+                reason = ("assembled" if self.scenario.assembled else "completed"
+                          if self.scenario.ok else "fault" if builder.broken else "phase_failed")
                 break
             if k + 1 >= sim.max_steps:
                 self.hub.event(k, "timeout", f"duration limit {sim.duration} s reached",
                                {"duration": sim.duration})
                 break
             k += 1
-        result = builder.result(k + 1, k * period, reason,
+        sc = self.scenario
+        result = builder.result(k + 1, k * period, reason, assembled=sc.assembled, ok=sc.ok,
+                                phases=sc.records(), error=sc.failed,
                                 loop_wall_time=time.monotonic() - wall0)
-        code = 0 if result.assembled else (130 if reason == "interrupted" else 1)
+        code = 0 if result.ok else (130 if reason == "interrupted" else 1)
         return result, code
 
     def wait_for_leaving(self) -> None:

@@ -82,6 +82,9 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
     stop = StopFlag.install()
     world = WorldSide(config, module_id)
     robot = RobotSide(config, module_id)
+    starts_docked = dict(config.start_links()).get(module_id)
+    if starts_docked is not None:  # start.chain: the run starts with the latch closed
+        robot.resume(None, starts_docked, config.start.chain if config.start else [])
     swarm = config.swarm
     keys = KeySpace(swarm)
     drops = DropCounter(log)

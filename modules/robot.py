@@ -82,6 +82,12 @@ DETOUR_TIME = 15.0
 task resumes."""
 
 
+def backout_steps(distance: float, speed: float, period: float) -> int:
+    """Control periods of backing out ``distance`` [m] at no more than ``speed`` [m/s] (the
+    speed is then lowered to cover it exactly)."""
+    return max(1, math.ceil(distance / (speed * period) - 1e-9))
+
+
 @dataclass
 class Detour:
     """A drive to a via-point beside a standing blocker (module doc, step 5)."""
@@ -130,6 +136,10 @@ class RobotSide:
         """how long each sensed neighbour has stood still"""
         self.detour: Detour | None = None
         """the detour under way (None: none)"""
+        self.backout = 0
+        """undocking: the steps of backing out left"""
+        self.backout_speed = 0.0
+        """[m/s] undocking: the speed it backs out at"""
         self.notes: list[str] = []
         """what the robot side decided that a log should tell (detours), taken by
         :meth:`take_notes`"""
@@ -175,8 +185,8 @@ class RobotSide:
         old = self.assignment
         self.assignment = a
         self.avoider.rank = a.rank
-        if old is not None and (old.task, old.leader) == (a.task, a.leader):
-            return []
+        if old is not None and (old.task, old.leader, old.pose) == (a.task, a.leader, a.pose):
+            return []  # (the same task again: a pose sent anew is a new task)
         self.detour = None  # a new task: plans anew
         events = [Event(swarm=self.config.swarm, module=self.id, step=a.step,
                         sim_time=a.sim_time, kind="assigned",
@@ -202,12 +212,16 @@ class RobotSide:
             self.estimator = None
             self.staging = np.asarray(a.pose, dtype=float)
             self.phase = "staging"
-        elif a.task == "undock":  # the latch opens: free, standing where it is
+        elif a.task == "undock":  # the latch opens: free, then it backs out (or stands)
             events = [Event(swarm=self.config.swarm, module=self.id, step=a.step,
                             sim_time=a.sim_time, kind="undocked", text=f"undocked from {a.leader}",
                             data={"task": a.task, "leader": a.leader})]
             self.controller = self.arrival = self.estimator = None
             self.docked_to, self.phase, self.staging = None, "idle", None
+            if a.distance and a.speed:
+                self.backout = backout_steps(a.distance, a.speed, self.period)
+                self.backout_speed = a.distance / (self.backout * self.period)
+                self.phase = "undocking"
         elif a.task == "hold":
             self.phase = "holding"
         elif a.task == "idle":
@@ -232,6 +246,8 @@ class RobotSide:
         u = np.zeros(2)
         engaged, self.engage = self.engage, False
         self.stillness.update(readings.neighbours)
+        if self.phase == "undocking":
+            return self._back_out(view)
         if self.phase == "docking" and readings.latched:
             self.phase = "docked"
             self.docked_to = self.leader
@@ -254,6 +270,18 @@ class RobotSide:
             u = self._avoid(u, readings, view)  # (arrived and stopped: nothing to filter)
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
+        return u, view
+
+    def _back_out(self, view: RobotView) -> tuple[np.ndarray, RobotView]:
+        """Undocking: straight back (ω = 0) at the back-out speed for the steps it takes, on
+        odometry alone; then ``idle``, standing. The safety filter is off: the way back is the
+        line the chain lay on, and the module behind backs out too, faster."""
+        u = np.array([-self.backout_speed, 0.0])
+        self.backout -= 1
+        if self.backout <= 0:
+            self.phase = "idle"
+        self.u = u
+        view.v, view.omega = float(u[0]), 0.0
         return u, view
 
     def _stage(self, readings: Readings, view: RobotView) -> np.ndarray:

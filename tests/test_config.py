@@ -276,7 +276,8 @@ def test_every_config_validate_accepts_is_one_every_process_can_read(tmp_path):
                 continue
             accepted += 1
             dumped = c.model_dump_json()
-            optional = ("json5", "gains", "estimator", "credentials", "dictionary", "tls", "aim")
+            optional = ("json5", "gains", "estimator", "credentials", "dictionary", "tls", "aim",
+                        "start", "scenario")
             for name in optional:  # fields that are null when not given, not numbers
                 dumped = dumped.replace(f'"{name}":null', "")
             assert "null" not in dumped, (leaf, value)

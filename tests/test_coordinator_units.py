@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from artpark_core.controllers.docking import DockingTuning, can_enter_final
-from artpark_core.kinematics import docking_target, rear_heading, state_in_frame
+from artpark_core.kinematics import docking_target, rear_heading, slot_poses, state_in_frame
 from artpark_core.robot import RobotParams
 from artpark_protocol.checks import Bounds
 from artpark_protocol.config import StagingSettings, SwarmConfig
 from artpark_protocol.messages import ModuleState, Rejected
-from coordinator.assembly import chain_travel, plan_chain, slot_poses, staging_poses
+from coordinator.assembly import chain_travel, plan_chain, staging_poses
 from coordinator.chain import ChainBuilder
 from coordinator.gate import StateGate
 

@@ -16,7 +16,7 @@ import pytest
 import yaml
 from test_chaos import free_chaos_port, processes_of  # tests/ is on pytest's path
 
-from artpark_core.kinematics import state_in_frame
+from artpark_core.kinematics import slot_poses, state_in_frame
 from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import ModuleState
@@ -29,7 +29,6 @@ from coordinator.assembly import (
     clear_staging,
     plan_rest,
     run_blocked,
-    slot_poses,
     staging_poses,
 )
 from coordinator.chain import ChainBuilder
