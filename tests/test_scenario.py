@@ -179,7 +179,8 @@ def test_disperse_goals_are_drawn_apart_and_taken_by_least_travel():
     import itertools
 
     for perm in itertools.permutations(goals.values()):  # no other assignment is shorter
-        assert total <= sum(math.dist(where[m][:2], g[:2]) for m, g in zip(goals, perm, strict=True)) + 1e-9
+        other = sum(math.dist(where[m][:2], g[:2]) for m, g in zip(goals, perm, strict=True))
+        assert total <= other + 1e-9
     again = disperse_goals(spec, ["a", "b", "c"], where, P, np.random.default_rng(1))
     assert all(np.array_equal(goals[m], again[m]) for m in goals)  # seeded
 
