@@ -2,7 +2,7 @@
 # 6 x 6 m, hold, and reassemble in reverse order around the old tail.
 swarm: reconf
 zenoh:
-  listen: [tcp/127.0.0.1:7451]
+  listen: [tcp/127.0.0.1:7451]    # loopback only
 sim:
   dt: 0.01
   control_period: 0.05

@@ -320,3 +320,21 @@ def test_a_disperse_goal_inside_a_module_fails_with_its_reason(tmp_path, swarm_r
                                                                  ("disperse", False)]
     assert summary["phases"][1]["reason"] == (
         "m3's goal (0.00, 0.00) lies inside m1, which stands there")
+
+
+def test_a_run_taken_over_goes_on_with_its_assembly_phase_and_keeps_the_phases_over():
+    from artpark_protocol.messages import PhaseRecord
+
+    c = load_config(ROOT / "configs" / "reconfigure.yaml")
+    over = [PhaseRecord(index=0, kind="split", start=0.0, end=8.0, ok=True),
+            PhaseRecord(index=1, kind="disperse", start=8.05, end=27.6, ok=True),
+            PhaseRecord(index=2, kind="hold", start=27.65, end=29.65, ok=True)]
+    under_way = PhaseRecord(index=3, kind="reassemble", start=29.7)
+    builder = Scenario(c).builder
+    sc = Scenario(c, builder=builder, ledger=[*over, under_way])
+    assert sc.builder is builder and sc.kind == "reassemble" and sc.record == under_way
+    assert sc.records() == [*over, under_way] and not sc.done
+    # a disperse under way begins anew (its goals drawn again)
+    sc = Scenario(c, builder=builder, ledger=[over[0], PhaseRecord(index=1, kind="disperse",
+                                                                   start=8.05)])
+    assert sc.kind == "disperse" and sc.record is None and sc.records() == [over[0]]
