@@ -63,6 +63,7 @@ from artpark_protocol.messages import (
     Event,
     Header,
     ModuleState,
+    PhaseRecord,
     Progress,
     Rejected,
     Resume,
@@ -105,9 +106,10 @@ TIME_TOLERANCE = 1e-9
 """[s] per second of sim time: how far ``sim_time`` may be from ``step`` × period."""
 
 COORDINATOR_EVENTS = frozenset({"joined", "left", "assigned", "docked", "fault", "timeout",
-                                "collision", "replan", "rejoined", "resumed", "done"})
-MODULE_EVENTS = frozenset({"started", "assigned", "docked", "dropped", "stopped", "resumed",
-                           "hub"})
+                                "collision", "replan", "rejoined", "resumed", "phase", "split",
+                                "undocked", "done"})
+MODULE_EVENTS = frozenset({"started", "assigned", "docked", "undocked", "dropped", "stopped",
+                           "resumed", "hub"})
 
 
 @dataclass(frozen=True)
@@ -299,6 +301,11 @@ def _event(msg: Event, b: Bounds) -> None:
         _done(msg, b)
     if msg.module == COORDINATOR and msg.kind == "collision":
         _collision(msg, b)
+    if msg.module == COORDINATOR and msg.kind == "phase":
+        try:
+            PhaseRecord.model_validate(msg.data)
+        except ValidationError:
+            raise Rejected(INCONSISTENT, f"{_who(msg)}: phase without a valid record") from None
 
 
 def _collision(msg: Event, b: Bounds) -> None:
