@@ -117,16 +117,23 @@ def test_scenario_mistakes_are_one_line_errors(tmp_path, over, needle):
     assert needle in bad(tmp_path, base(**over))
 
 
-def test_a_scenario_mistake_exits_2_at_the_cli(tmp_path):
+@pytest.mark.parametrize("over, needle", [
+    ({"scenario": [{"dance": {}}]}, "unknown phase 'dance'"),
+    ({"scenario": [{"split": {}}, {"reassemble": {"head": "m7"}}]}, "unknown module 'm7'"),
+    ({"start": {"chain": ["m1", "m2", "m2"]}}, "'m2' listed twice"),
+    ({"scenario": [{"split": {}}, {"disperse": {"region": {"area": [1, 1]}}}]},
+     "cannot be placed 1.2 m apart in 1 x 1 m"),
+], ids=["unknown phase", "unknown module", "module twice", "region too small"])
+def test_a_scenario_mistake_exits_2_at_the_cli(tmp_path, over, needle):
     import subprocess
     import sys
 
     path = tmp_path / "c.yaml"
-    path.write_text(yaml.safe_dump(base(scenario=[{"dance": {}}])))
+    path.write_text(yaml.safe_dump(base(**over)))
     p = subprocess.run([sys.executable, "-m", "artpark_swarm.cli", "up", str(path), "--out",
                         str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
-    assert p.stderr.strip().count("\n") == 0 and "unknown phase 'dance'" in p.stderr
+    assert p.stderr.strip().count("\n") == 0 and needle in p.stderr
     assert "Traceback" not in p.stderr and not (tmp_path / "run").exists()
 
 
