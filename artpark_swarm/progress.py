@@ -1,7 +1,9 @@
 """What ``up`` shows while a run goes: a live table, fed from the bus.
 
 :class:`Progress` takes decoded bus messages and keeps one row per module (phase, target, e,
-heading error) and the last coordinator events; :meth:`Progress.table` renders it with rich.
+heading error), the scenario's phase under way (from the coordinator's ``phase`` events: the
+title's second line, e.g. "phase 2/4 disperse", then "phase 2/4 disperse ok" or "... FAILED"
+once it ended) and the last coordinator events; :meth:`Progress.table` renders it with rich.
 Text from the bus is shown as plain text, never interpreted as markup. :class:`Listener` is the
 launcher's zenoh client: a ring channel for the chatty keys (it can never slow the swarm down),
 a FIFO for the coordinator's events, whose last one — ``done`` — carries the run's result, and
@@ -22,7 +24,15 @@ from artpark_protocol.checks import Bounds, checked
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, LAUNCHER
 from artpark_protocol.keys import KeySpace
-from artpark_protocol.messages import Chain, Event, Header, ModuleState, Telemetry, kind_of
+from artpark_protocol.messages import (
+    Chain,
+    Event,
+    Header,
+    ModuleState,
+    PhaseRecord,
+    Telemetry,
+    kind_of,
+)
 from artpark_protocol.runtime import DropCounter
 from artpark_protocol.transport import open_session
 
@@ -67,6 +77,9 @@ class Progress:
     """the latest chain message (the plan and the run's ledger)"""
     stalled: list[str] = field(default_factory=list)
     """modules the coordinator reported stalled, not yet taken (:meth:`take_stalled`)"""
+    scenario_phase: str = ""
+    """the scenario's phase as the latest ``phase`` event told it ("": none heard), e.g.
+    ``phase 2/4 disperse``, ``phase 2/4 disperse ok``"""
     _bounds: Bounds = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -111,6 +124,8 @@ class Progress:
         elif isinstance(msg, Event) and msg.module == COORDINATOR:
             if msg.kind == "done":
                 self.done = msg
+            if msg.kind == "phase":
+                self._take_phase(msg)
             if msg.kind == "fault" and msg.data.get("kind") == "stalled":
                 m = msg.data.get("module")
                 if isinstance(m, str) and m in self.rows:
@@ -119,6 +134,17 @@ class Progress:
             self.lines = (self.lines + [line])[-EVENT_LINES:]
             return line
         return None
+
+    def _take_phase(self, msg: Event) -> None:
+        """The phase a ``phase`` event begins or ends (data that is no phase record: none)."""
+        try:
+            rec = PhaseRecord.model_validate(msg.data)
+        except ValueError:
+            return
+        text = f"phase {rec.index + 1}/{len(self.config.phases())} {rec.kind}"
+        if rec.ok is not None:
+            text += " ok" if rec.ok else " FAILED"
+        self.scenario_phase = text
 
     def take_stalled(self) -> list[str]:
         """The modules reported stalled since the last call."""
@@ -130,8 +156,10 @@ class Progress:
         from rich.table import Table
         from rich.text import Text
 
-        t = Table(title=f"swarm {self.config.swarm} — step {self.step}, "
-                        f"t = {self.sim_time:.2f} s",
+        title = f"swarm {self.config.swarm} — step {self.step}, t = {self.sim_time:.2f} s"
+        if self.scenario_phase:
+            title += f"\n{self.scenario_phase}"  # a line of its own: no wrap mid-phrase
+        t = Table(title=Text(title),
                   caption=Text("\n".join(self.lines)) if self.lines else None,
                   caption_justify="left")
         for col in ("module", "phase", "target", "e [m]", "heading err [deg]"):

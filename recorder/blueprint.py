@@ -23,8 +23,9 @@ SIGNALS: tuple[tuple[str, str], ...] = (
 
 
 def default_blueprint(config: SwarmConfig) -> rrb.Blueprint:
-    """World big on the left; a grid of per-signal plots (every module) on the right; the event
-    log and the chain graph (a tab beside it: the config) below the plots."""
+    """World big on the left; a grid of per-signal plots (every module) on the right — and, with
+    a scenario, its phases, one bar each —; the event log and the chain graph (a tab beside it:
+    the config) below the plots."""
     ids = [m.id for m in config.modules]
     x_range, y_range = world_bounds(config)
     world = rrb.Spatial2DView(
@@ -40,6 +41,9 @@ def default_blueprint(config: SwarmConfig) -> rrb.Blueprint:
         )
         for sig, title in SIGNALS
     ]
+    if config.scenario is not None:  # one bar per phase, named by its kind
+        plots.append(rrb.TimeSeriesView(origin="scenario/phase", name="Scenario phase",
+                                        plot_legend=rrb.PlotLegend(visible=True)))
     below = rrb.Horizontal(
         rrb.TextLogView(
             origin="events", name="Events",

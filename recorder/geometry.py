@@ -11,7 +11,7 @@ import numpy as np
 
 from artpark_core import kinematics as kin
 from artpark_core.robot import RobotParams
-from artpark_protocol.config import SwarmConfig
+from artpark_protocol.config import DispersePhase, SplitPhase, SwarmConfig
 
 TRAIL_SPACING = 0.005
 """A trail point is added once P moved this far from the last one [m]."""
@@ -96,9 +96,11 @@ def bearing_rays(
 
 
 def world_bounds(config: SwarmConfig, margin: float = 0.4) -> tuple[list[float], list[float]]:
-    """x and y ranges [m] that frame every module's start, with ``margin`` around them."""
-    xs = [m.x for m in config.modules]
-    ys = [m.y for m in config.modules]
+    """x and y ranges [m] that frame every module's start — and where a scenario sends them
+    (:func:`scenario_points`) — with ``margin`` around them."""
+    pts = [(m.x, m.y) for m in config.modules] + scenario_points(config)
+    xs = [x for x, _ in pts]
+    ys = [y for _, y in pts]
     x0, x1 = min(xs) - margin, max(xs) + margin
     y0, y1 = min(ys) - margin, max(ys) + margin
     # keep roughly the view's aspect (~1.1 wide : 1 high) so neither axis is squeezed
@@ -109,6 +111,27 @@ def world_bounds(config: SwarmConfig, margin: float = 0.4) -> tuple[list[float],
         y0, y1 = y0 - (w / 1.1 - h) / 2, y1 + (w / 1.1 - h) / 2
     # the view draws y down under the half-turn of ``world``: screen y = −y
     return [x0, x1], [-y1, -y0]
+
+
+def scenario_points(config: SwarmConfig) -> list[tuple[float, float]]:
+    """Points [m] a scenario's phases reach: the corners of each disperse region, each given
+    goal, and — splitting a chain the run starts with — where each module backs out to at
+    most (its place in the chain times the clearance, straight back)."""
+    out: list[tuple[float, float]] = []
+    for phase in config.scenario or []:
+        spec = phase.spec
+        if isinstance(spec, DispersePhase) and spec.region is not None:
+            (cx, cy), (w, h) = spec.region.centre, spec.region.area
+            out += [(cx + sx * w / 2, cy + sy * h / 2) for sx in (-1, 1) for sy in (-1, 1)]
+        elif isinstance(spec, DispersePhase) and spec.poses is not None:
+            out += [(p.x, p.y) for p in spec.poses]
+        elif isinstance(spec, SplitPhase) and config.start is not None:
+            for i, mid in enumerate(config.start.chain):
+                m = config.module(mid)
+                back = i * spec.clearance
+                psi = math.radians(m.psi_deg)
+                out.append((m.x - back * math.cos(psi), m.y - back * math.sin(psi)))
+    return out
 
 
 def grid_lines(x_range: Sequence[float], y_range: Sequence[float],

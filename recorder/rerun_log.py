@@ -22,11 +22,16 @@ entity path                    what
                                quality and position std (log10) (robot side)
 ``world/collisions``           every collision so far: a red point at its contact point,
                                labelled ``a/b`` (the event itself: a WARN line in ``events``)
-``events``, ``events/<m>``     coordinator events, module events (text log)
+``scenario/phase/<k>``         one bar per phase of the scenario (k = its index + 1): the value k
+                               at the phase's begin event and at its end event, named
+                               ``k/n kind`` (from the coordinator's ``phase`` events)
+``events``, ``events/<m>``     coordinator events, module events (text log; a phase that
+                               failed: WARN)
 ``events/recorder``            the recorder's own notes: resumed after a lost recorder, the
                                coordinator lost and back (text log, WARN)
 ``events/assign``              assignments (debug level)
-``chain``                      modules as graph nodes, confirmed links follower → leader
+``chain``                      modules as graph nodes, confirmed links follower → leader (each
+                               chain message replaces the edges: an undock removes its link)
 ``config``                     the run's configuration (static text)
 ``world/grid``                 a faint 0.5 m grid (static)
 =============================  ==================================================================
@@ -81,6 +86,7 @@ from artpark_protocol.messages import (
     CollisionRecord,
     Event,
     ModuleState,
+    PhaseRecord,
     Telemetry,
     Tick,
 )
@@ -209,6 +215,8 @@ class RerunLog:
         """drawings queued per entity before they go out (a viewer watching: each step)"""
         self._assigned: dict[str, str | None] = {}
         self._collisions: list[CollisionRecord] = []
+        self._phase_bars: set[str] = set()
+        """the ``scenario/phase/<k>`` series styled so far"""
 
         self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
         sinks: list[Any] = []
@@ -555,9 +563,13 @@ class RerunLog:
         sender = msg.module
         level = EVENT_LEVELS.get(msg.kind, rr.TextLogLevel.INFO)
         if sender == COORDINATOR:
+            if msg.kind == "phase" and msg.data.get("ok") is False:
+                level = rr.TextLogLevel.WARN
             self._log("events", rr.TextLog(format_event(msg), level=level))
             if msg.kind == "collision":
                 self._draw_collision(msg)
+            elif msg.kind == "phase":
+                self._draw_phase(msg)
         else:
             self._log(f"events/{sender}",
                       rr.TextLog(format_event(msg), level=level, color=self.colour(sender)))
@@ -576,6 +588,23 @@ class RerunLog:
         self._log("world/collisions", rr.Points2D.from_fields(
             positions=[x.where for x in self._collisions],
             labels=[f"{x.a}/{x.b}" for x in self._collisions]))
+
+    def _draw_phase(self, msg: Event) -> None:
+        """A point of the phase's bar ``scenario/phase/<k>`` (k = index + 1) at the event's
+        time: its begin event starts the bar, its end event ends it."""
+        try:
+            rec = PhaseRecord.model_validate(msg.data)
+        except ValueError:
+            self.counts["bad_phase"] += 1
+            return
+        k = rec.index + 1
+        path = f"scenario/phase/{k}"
+        if path not in self._phase_bars:  # its name and colour, once
+            self._phase_bars.add(path)
+            self._log(path, rr.SeriesLines(colors=[module_colour(rec.index)],
+                                           names=[f"{k}/{len(self.config.phases())} {rec.kind}"],
+                                           widths=[6.0]), static=True)
+        self._push(path, msg.step, msg.sim_time, float(k))
 
     def _on_assignment(self, msg: Assignment) -> None:
         module = msg.to

@@ -3,7 +3,11 @@ without the viewer (pandas, pyarrow, polars…).
 
 One row per module per step, from the module's own messages of that step: its state (the
 truth: x, y, ψ, φ, its phase and leader) and its telemetry (the command v, ω it issued). A
-module that sent no telemetry for a step has NaN there.
+module that sent no telemetry for a step has NaN there. ``scenario_phase`` is the kind of the
+scenario's phase under way at the row's step, from the coordinator's ``phase`` events (the step
+a phase ends at and the next begins at: the next; steps before the first phase begins: the
+first phase; after a phase ended and before the next began, or with no phase event heard:
+"").
 
 One table per recorder instance, named after its recording (:func:`table_for`):
 ``recording.rrd`` → ``trajectories.parquet``, and a recorder resumed into ``recording.N.rrd``
@@ -13,11 +17,14 @@ writes ``trajectories.N.parquet``. The recorder rewrites its table now and then 
 
 from __future__ import annotations
 
+import bisect
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
-from artpark_protocol.messages import Header, ModuleState, Telemetry
+from artpark_protocol.ids import COORDINATOR
+from artpark_protocol.messages import Event, Header, ModuleState, PhaseRecord, Telemetry
 
 RECORDING = re.compile(r"^recording(?:\.([1-9][0-9]{0,8}))?\.rrd$")
 """The recording files of a run: ``recording.rrd`` (the first recorder), ``recording.N.rrd``
@@ -66,8 +73,70 @@ def read_paths(tables: list[Path]) -> dict[str, list[tuple[float, float]]]:
     return {m: [by_step[k] for k in sorted(by_step)] for m, by_step in rows.items()}
 
 
-COLUMNS = ("step", "sim_time", "module", "x", "y", "psi", "phi", "v", "omega", "phase", "leader")
+COLUMNS = ("step", "sim_time", "module", "x", "y", "psi", "phi", "v", "omega", "phase", "leader",
+           "scenario_phase")
 """The table's columns, in order (angles in radians, lengths in metres, time in seconds)."""
+
+
+@dataclass
+class _Phase:
+    """One scenario phase as the coordinator's events told it: its kind, and the steps of its
+    begin and end events (None: not heard)."""
+
+    kind: str
+    begin: int | None = None
+    end: int | None = None
+
+
+class PhaseSteps:
+    """The scenario's phases by step, from the coordinator's ``phase`` events
+    (:meth:`take`); :meth:`at` the kind under way at a step."""
+
+    def __init__(self) -> None:
+        self._phases: dict[int, _Phase] = {}
+
+    def take(self, msg: Event) -> bool:
+        """Take a coordinator ``phase`` event (anything else, or data that is no phase record:
+        False)."""
+        if msg.module != COORDINATOR or msg.kind != "phase":
+            return False
+        try:
+            rec = PhaseRecord.model_validate(msg.data)
+        except ValueError:
+            return False
+        p = self._phases.setdefault(rec.index, _Phase(rec.kind))
+        p.kind = rec.kind
+        if rec.ok is None:
+            p.begin = msg.step if p.begin is None else min(p.begin, msg.step)
+        else:
+            p.end = msg.step
+        return True
+
+    def kinds(self, steps: list[int]) -> list[str]:
+        """The kind of the phase under way at each of ``steps``."""
+        if not self._phases:
+            return [""] * len(steps)
+        begins, spans = [], []
+        last = 0
+        for index in sorted(self._phases):
+            p = self._phases[index]
+            begin = p.begin if p.begin is not None else last  # only its end heard
+            begin = max(begin, last)
+            begins.append(begin)
+            spans.append(p)
+            last = p.end if p.end is not None else begin
+        first = min(self._phases)
+        before = self._phases[first].kind if first == 0 else ""
+        out = []
+        for step in steps:
+            i = bisect.bisect_right(begins, step) - 1
+            if i < 0:
+                out.append(before)
+            elif spans[i].end is not None and step > spans[i].end:
+                out.append("")
+            else:
+                out.append(spans[i].kind)
+        return out
 
 
 class TrajectoryTable:
@@ -76,16 +145,20 @@ class TrajectoryTable:
     def __init__(self) -> None:
         self._states: dict[tuple[str, int], ModuleState] = {}
         self._commands: dict[tuple[str, int], tuple[float, float]] = {}
+        self.phases = PhaseSteps()
         self.version = 0
         """Counts the rows taken: a writer compares it to know whether anything changed."""
 
     def add(self, msg: Header) -> None:
-        """Take a module's state or telemetry (anything else is ignored)."""
+        """Take a module's state or telemetry, or a coordinator ``phase`` event (anything
+        else is ignored)."""
         if isinstance(msg, ModuleState):
             self._states[(msg.module, msg.step)] = msg
             self.version += 1
         elif isinstance(msg, Telemetry):
             self._commands[(msg.module, msg.step)] = (msg.robot.v, msg.robot.omega)
+            self.version += 1
+        elif isinstance(msg, Event) and self.phases.take(msg):
             self.version += 1
 
     def __len__(self) -> int:
@@ -98,13 +171,15 @@ class TrajectoryTable:
         none = (math.nan, math.nan)
         commands = [self._commands.get(k, none) for k in keys]
         qs = [s.q for s in states]
+        steps = [k[1] for k in keys]
         return {
-            "step": [k[1] for k in keys], "sim_time": [s.sim_time for s in states],
+            "step": steps, "sim_time": [s.sim_time for s in states],
             "module": [k[0] for k in keys],
             "x": [q[0] for q in qs], "y": [q[1] for q in qs], "psi": [q[2] for q in qs],
             "phi": [q[3] for q in qs],
             "v": [c[0] for c in commands], "omega": [c[1] for c in commands],
             "phase": [s.phase for s in states], "leader": [s.leader for s in states],
+            "scenario_phase": self.phases.kinds(steps),
         }
 
     def write(self, path: Path) -> None:
@@ -115,7 +190,7 @@ class TrajectoryTable:
 
         cols = self.columns()
         types = {"step": pa.int64(), "module": pa.string(), "phase": pa.string(),
-                 "leader": pa.string()}
+                 "leader": pa.string(), "scenario_phase": pa.string()}
         table = pa.table({c: pa.array(cols[c], type=types.get(c, pa.float64())) for c in COLUMNS})
         tmp = path.with_suffix(path.suffix + ".tmp")
         pq.write_table(table, tmp)

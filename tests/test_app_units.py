@@ -106,6 +106,46 @@ def test_bus_text_is_never_markup():
     assert "[/] [bold]oops[/bold" in render(p.table())
 
 
+SCENARIO = SwarmConfig.model_validate({
+    **CONFIG.model_dump(mode="json", exclude_unset=True),
+    "start": {"chain": ["m1", "m2"], "head_pose": {"x": 0, "y": 0}},
+    "scenario": [{"split": {"at": "all"}},
+                 {"disperse": {"region": {"area": [4, 4], "centre": [0, 0]}}},
+                 {"hold": {"time": 1.0}}, {"reassemble": {"order": ["m2", "m1"]}}],
+})
+
+
+def phase(step: int, index: int, kind: str, ok: bool | None = None) -> Event:
+    t = step * 0.05
+    return Event(**h("coordinator", step), kind="phase", text=f"phase {index + 1}/4: {kind}",
+                 data={"index": index, "kind": kind, "start": t, "end": None if ok is None else t,
+                       "ok": ok, "docks": 0, "collisions": 0, "reason": ""})
+
+
+def test_the_table_shows_the_scenario_phase_under_way_from_the_latest_phase_event():
+    def title() -> list[str]:
+        lines = [x.strip() for x in render(p.table()).splitlines()]
+        return lines[:lines.index(next(x for x in lines if x.startswith("┏")))]
+
+    p = Progress(SCENARIO)
+    p.on(ModuleState(**h("m1", 3), q=[0, 0, 0, 0], phase="idle"))
+    assert p.scenario_phase == "" and title() == ["swarm s — step 3, t = 0.15 s"]
+    steps = [(phase(1, 0, "split"), "phase 1/4 split"),
+             (phase(40, 0, "split", ok=True), "phase 1/4 split ok"),
+             (phase(40, 1, "disperse"), "phase 2/4 disperse"),
+             (Event(**h("coordinator", 41), kind="phase", text="?", data={"index": "x"}),
+              "phase 2/4 disperse"),  # no phase record: the last one stands
+             (phase(90, 1, "disperse", ok=False), "phase 2/4 disperse FAILED")]
+    for event, shown in steps:
+        line = p.on(event)
+        assert line is not None and line.endswith(event.text)  # still an event line too
+        assert p.scenario_phase == shown
+        assert title() == ["swarm s — step 3, t = 0.15 s", shown]
+    odd = Progress(SCENARIO)
+    odd.on(phase(2, 2, "[bold]hold[/bold]"))
+    assert "phase 3/4 [bold]hold[/bold]" in render(odd.table())  # bus text: never markup
+
+
 # ---------------------------------------------------------------------------------------------
 # summary
 
@@ -113,7 +153,8 @@ def test_bus_text_is_never_markup():
 def result() -> RunResult:
     final = FinalPose(x=-0.3, y=0.0, psi=0.01, phi=0.02)
     return RunResult(
-        assembled=True, reason="assembled", chain=["m1", "m2"], order=["m1", "m2"], steps=40,
+        assembled=True, ok=True, reason="assembled", chain=["m1", "m2"], order=["m1", "m2"],
+        steps=40,
         sim_time=1.95,
         modules={"m1": ModuleResult(final=FinalPose(x=0, y=0, psi=0, phi=0),
                                     front_coupler=[0.05, 0], rear_coupler=[-0.25, 0]),

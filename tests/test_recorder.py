@@ -439,3 +439,152 @@ def test_queued_rows_are_stored_one_row_per_step_cleared_rows_empty(tmp_path: Pa
     assert [len(r or []) for r in rows] == [1, 0, 2]
     assert np.allclose(rows[2][1], 2 * square)
     assert column(path, "/b", "step") == [3]
+
+
+# ---------------------------------------------------------------------------------------------
+# the scenario's phases: the event log, one bar per phase, the chain as links open, the table
+
+
+def scenario_config() -> SwarmConfig:
+    """:func:`make_config` started as one chain, with a scenario of two phases."""
+    raw = make_config().model_dump(mode="json", exclude_unset=True)
+    return SwarmConfig.model_validate({
+        **raw, "start": {"chain": ["m1", "m2", "m3"], "head_pose": {"x": 0, "y": 0}},
+        "scenario": [{"split": {"at": "all"}}, {"hold": {"time": 0.15}}]})
+
+
+def phase_event(step: int, index: int, kind: str, ok: bool | None = None,
+                sender: str = "coordinator") -> Event:
+    n, t = 2, step * PERIOD
+    rec = {"index": index, "kind": kind, "start": t, "end": None if ok is None else t,
+           "ok": ok, "docks": 0, "collisions": 0, "reason": "" if ok is None else "why"}
+    text = f"phase {index + 1}/{n}: {kind} " + (
+        "begins" if ok is None else f"{'ok' if ok else 'FAILED'} after 0.00 s: why")
+    return Event(swarm=SWARM, module=sender, step=step, sim_time=t, kind="phase", text=text,
+                 data=rec)
+
+
+def split_script() -> list[BaseModel]:
+    """A split of m1 <- m2 <- m3 (step 1 to 4: both links open), then a hold that fails at 7;
+    the chain is published again after every undock, as the coordinator does."""
+    def h(step: int) -> dict[str, object]:
+        return {"swarm": SWARM, "module": "coordinator", "step": step, "sim_time": step * PERIOD}
+
+    both = [("m2", "m1"), ("m3", "m2")]
+    out: list[BaseModel] = [Chain(**h(0), head="m1", links=both, order=["m1", "m2", "m3"]),
+                            phase_event(1, 0, "split")]
+    for step, (f, lead), links in ((3, both[0], both[1:]), (4, both[1], [])):
+        out += [Event(**h(step), kind="undocked", text=f"{f} left {lead}",
+                      data={"follower": f, "leader": lead}),
+                Chain(**h(step), head="m1", links=links, order=["m1", "m2", "m3"])]
+    out += [phase_event(4, 0, "split", ok=True), phase_event(4, 1, "hold"),
+            phase_event(7, 1, "hold", ok=False),
+            Event(**h(7), kind="phase", text="phase ?", data={"index": -1})]  # no record
+    return out
+
+
+def static_column(path: Path, entity: str, name: str) -> list[object]:
+    values: list[object] = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and chunk.is_static:
+            batch = chunk.to_record_batch()
+            if name in batch.column_names:
+                values += batch.column(name).to_pylist()
+    return values
+
+
+def test_phases_are_events_bars_and_the_chain_loses_its_links(tmp_path: Path) -> None:
+    path = tmp_path / "phases.rrd"
+    log = RerunLog(scenario_config(), path)
+    for msg in split_script():
+        log.on_message(msg)
+    log.close()
+    verify(path)
+    assert log.counts["bad_phase"] == 1 and log.counts["Event"] == 7
+    # (a) every phase event is a line of the event log, at its own step; a failure is a WARN
+    texts = [t[0] for t in column(path, "/events", "TextLog:text")]
+    levels = [x[0] for x in column(path, "/events", "TextLog:level")]
+    steps = column(path, "/events", "step")
+    lines = [(s, t, lv) for s, t, lv in zip(steps, texts, levels, strict=True)
+             if t.startswith("phase 1/") or t.startswith("phase 2/")]
+    assert [(s, t.split(":")[1].strip()) for s, t, _ in lines] == [
+        (1, "split begins"), (4, "split ok after 0.00 s"), (4, "hold begins"),
+        (7, "hold FAILED after 0.00 s")]
+    assert [lv for *_, lv in lines] == ["INFO", "INFO", "INFO", "WARN"]
+    assert any(t == "undocked: m2 left m1" for t in texts)
+    # (b) one bar per phase: the value index + 1 at its begin and at its end, named k/n kind
+    for k, kind, (begin, end) in ((1, "split", (1, 4)), (2, "hold", (4, 7))):
+        entity = f"/scenario/phase/{k}"
+        assert column(path, entity, "step") == [begin, end]
+        assert [v[0] for v in column(path, entity, "Scalars:scalars")] == [k, k]
+        times = [t.total_seconds() for t in column(path, entity, "sim_time")]
+        assert times == pytest.approx([begin * PERIOD, end * PERIOD])
+        assert static_column(path, entity, "SeriesLines:names") == [[f"{k}/2 {kind}"]]
+    assert "/scenario/phase/0" not in entity_timelines(path)  # the record-less event: no bar
+    # (c) the chain's edges follow the links down to none (an empty row, not a stale graph)
+    edges = []
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/chain" and "GraphEdges:edges" in batch.column_names:
+            edges += zip(batch.column("step").to_pylist(),
+                         batch.column("GraphEdges:edges").to_pylist(), strict=True)
+    assert [(s, [(x["first"], x["second"]) for x in e]) for s, e in edges] == [
+        (0, [("m2", "m1"), ("m3", "m2")]), (3, [("m3", "m2")]), (4, [])]
+
+
+def test_the_trajectory_table_names_the_scenario_phase_of_each_step(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    from recorder.trajectories import COLUMNS, TrajectoryTable
+
+    config = make_config()
+    assert COLUMNS == ("step", "sim_time", "module", "x", "y", "psi", "phi", "v", "omega",
+                       "phase", "leader", "scenario_phase")
+    table = TrajectoryTable()
+    for msg in script(config):
+        table.add(msg)
+    assert set(table.columns()["scenario_phase"]) == {""}  # no phase event heard: none
+    version = table.version
+    for msg in (phase_event(2, 0, "split"), phase_event(5, 0, "split", ok=True),
+                phase_event(5, 1, "disperse"), phase_event(8, 1, "disperse", ok=True),
+                phase_event(8, 1, "noise", sender="m2"),  # not the coordinator's: ignored
+                Event(swarm=SWARM, module="coordinator", step=9, sim_time=0.45, kind="phase",
+                      data={"kind": "no index"})):
+        table.add(msg)
+    assert table.version == version + 4  # the four phase events, not the others
+    table.write(tmp_path / "t.parquet")
+    t = pq.read_table(tmp_path / "t.parquet").to_pydict()
+    assert list(t) == list(COLUMNS)
+    by_step = dict(zip(t["step"], t["scenario_phase"], strict=True))
+    # before the first phase: the first; the step one ends and the next begins: the next; the
+    # step a phase ends at is still its own; after the last ended: none
+    assert by_step == {0: "split", 1: "split", 2: "split", 3: "split", 4: "split",
+                       5: "disperse", 6: "disperse", 7: "disperse", 8: "disperse",
+                       9: "", 10: "", 11: ""}
+
+
+def test_a_resumed_recorder_names_no_phase_before_the_first_it_heard() -> None:
+    from recorder.trajectories import PhaseSteps
+
+    p = PhaseSteps()
+    p.take(phase_event(6, 2, "hold", ok=True))  # heard only its end: it began before
+    p.take(phase_event(6, 3, "reassemble"))
+    assert p.kinds([3, 6, 7, 40]) == ["hold", "reassemble", "reassemble", "reassemble"]
+    q = PhaseSteps()
+    q.take(phase_event(6, 3, "reassemble"))  # phase 4 of 4: what came before is unknown
+    assert q.kinds([3, 6]) == ["", "reassemble"]
+
+
+def test_the_world_view_frames_where_a_scenario_sends_the_modules():
+    from artpark_protocol.config import load_config
+    from recorder.geometry import world_bounds
+
+    c = load_config(Path(__file__).resolve().parents[1] / "configs" / "reconfigure.yaml")
+    (x0, x1), (ny1, ny0) = world_bounds(c, margin=0.0)
+    region = next(p.spec.region for p in c.phases() if p.kind == "disperse")
+    (cx, cy), (w, h) = region.centre, region.area
+    assert x0 <= cx - w / 2 and x1 >= cx + w / 2 and -ny0 <= cy - h / 2 and -ny1 >= cy + h / 2
+    tail = c.module(c.start.chain[-1])  # backs out 4 x 0.3 m along the chain
+    assert x0 <= tail.x - 4 * 0.3 + 1e-9
+    plain = c.model_copy(update={"scenario": None})
+    assert world_bounds(plain, margin=0.0)[0][1] - world_bounds(plain, margin=0.0)[0][0] < w
