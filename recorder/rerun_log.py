@@ -99,6 +99,7 @@ from recorder.geometry import (
     drawings,
     frame_arrows,
     grid_lines,
+    scenario_points,
 )
 from recorder.style import (
     BEACON,
@@ -429,8 +430,8 @@ class RerunLog:
 
     def _log_static(self) -> None:
         self._log("world", rr.Transform3D(mat3x3=FLIP_Y), static=True)
-        xs = [m.x for m in self.config.modules]
-        ys = [m.y for m in self.config.modules]
+        reach = [(m.x, m.y) for m in self.config.modules] + scenario_points(self.config)
+        xs, ys = [x for x, _ in reach], [y for _, y in reach]
         grid = grid_lines([min(xs) - 1, max(xs) + 1], [min(ys) - 1, max(ys) + 1])
         self._log("world/grid", rr.LineStrips2D(grid, colors=[GRID], radii=pts(0.5),
                                                 draw_order=1.0), static=True)
