@@ -5,7 +5,10 @@ Modules, each one idea:
 
 * ``angles`` — the one angle wrap, mod 2π, continuity
 * ``robot`` — parameters of a module (dataclasses that check themselves)
-* ``kinematics`` — eqs 1–8, the polar transform, frames, body geometry, the docking target
+* ``kinematics`` — eqs 1–8, the polar transform, frames, body geometry, the docking target,
+  the slots of a straight chain
+* ``chain_model`` — an assembled chain driving as one robot (pinned couplers, the off-axle
+  recursion, steady circles, the largest curvature)
 * ``plant`` — the RK4 truth with actuator limits and joint stop
 * ``sensing`` — the bearing sensor: measurement model h, its Jacobian, range
 * ``occlusion`` — which beacons another module's body hides from the camera
