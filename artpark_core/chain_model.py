@@ -233,3 +233,42 @@ def max_curvature(phi_max: float, params: Sequence[RobotParams], hi: float = 100
         else:
             hi = mid
     return lo
+
+
+class Infeasible(ValueError):
+    """A chain command that no motion without slip can follow; the message says why."""
+
+
+def rigid_slip(speed: float, curvature: float, params: Sequence[RobotParams]) -> float:
+    """[m/s] The least lateral slip a chain of rigid docks (every follower's front body fixed
+    to its leader's rear body) needs to turn its head's P on ``curvature`` at ``speed``: a
+    rigid dock is one body with two parallel axles, the leader's rear and the follower's front,
+    ``rear_coupler + front_coupler`` apart; turning at ψ̇ = v κ about any point, one of them
+    slides across at no less than half that distance times ψ̇."""
+    if len(params) < 2:
+        return 0.0
+    d = max(a.rear_coupler + b.front_coupler for a, b in zip(params, params[1:], strict=False))
+    return 0.5 * d * abs(speed * curvature)
+
+
+def check_drive(speed: float, curvatures: Sequence[float], params: Sequence[RobotParams]
+                ) -> None:
+    """Infeasible unless the chain can follow a path of these ``curvatures`` at ``speed``
+    without slip: forward (in reverse the coupler angles diverge), within every joint limit on
+    the steady circle of the sharpest curvature (:func:`max_curvature`), and — rigid docks —
+    without turning at all (:func:`rigid_slip`)."""
+    if not speed > 0:
+        raise Infeasible(f"speed {speed:g} m/s: a chain drives forward only (in reverse its "
+                         "coupler angles diverge)")
+    sharpest = max((abs(k) for k in curvatures), default=0.0)
+    if any(p.coupling == "rigid" for p in params) and sharpest > 0:
+        raise Infeasible(f"curvature {sharpest:g} 1/m: a chain of rigid docks cannot turn; "
+                         f"it would need {rigid_slip(speed, sharpest, params):.3g} m/s of "
+                         f"lateral slip at its couplings (coupling: pin turns)")
+    limits = [p.limits.phi_max for p in params if p.limits.phi_max is not None]
+    if limits:
+        kmax = max_curvature(min(limits), params)
+        if sharpest > kmax:
+            raise Infeasible(f"curvature {sharpest:g} 1/m is beyond the {kmax:.3g} 1/m this "
+                             f"chain can follow without slip at its "
+                             f"{math.degrees(min(limits)):g} deg joint limit")

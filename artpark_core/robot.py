@@ -136,6 +136,10 @@ class Tolerance:
         return math.radians(self.heading_deg)
 
 
+COUPLINGS = ("pin", "rigid")
+"""How latched couplers hold (:attr:`RobotParams.coupling`)."""
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """Geometry and limits of one module.
@@ -165,8 +169,15 @@ class RobotParams:
     """actuator limits"""
     tolerance: Tolerance = field(default_factory=Tolerance)
     """docking tolerance"""
+    coupling: str = "pin"
+    """how its couplers hold once latched: ``pin`` (they turn freely about the tips: an
+    assembled chain drives as one robot, :mod:`artpark_core.chain_model`) or ``rigid`` (the
+    bodies fixed to each other: a chain can only translate)"""
 
     def __post_init__(self) -> None:
+        if self.coupling not in COUPLINGS:
+            raise ParamError("coupling", f"must be one of {', '.join(COUPLINGS)}, got "
+                                         f"{self.coupling!r}")
         for name in ("l1", "l2", "width"):
             _finite(name, getattr(self, name))
         for name in ("overhang", "front_coupler", "rear_coupler"):

@@ -63,6 +63,7 @@ from artpark_protocol.messages import (
     Event,
     Header,
     ModuleState,
+    Motion,
     PhaseRecord,
     Progress,
     Rejected,
@@ -107,7 +108,7 @@ TIME_TOLERANCE = 1e-9
 
 COORDINATOR_EVENTS = frozenset({"joined", "left", "assigned", "docked", "fault", "timeout",
                                 "collision", "replan", "rejoined", "resumed", "phase", "split",
-                                "undocked", "done"})
+                                "undocked", "drive", "done"})
 MODULE_EVENTS = frozenset({"started", "assigned", "docked", "undocked", "dropped", "stopped",
                            "resumed", "hub"})
 
@@ -131,6 +132,8 @@ class Bounds:
     """each module's joint stop |φ| [rad] (π without one)"""
     world: tuple[float, float, float, float]
     """(x_min, y_min, x_max, y_max) [m]"""
+    drives: frozenset[int] = frozenset()
+    """the indices of the scenario's drive phases"""
 
     @classmethod
     def of(cls, config: SwarmConfig) -> Bounds:
@@ -149,6 +152,7 @@ class Bounds:
             phi_max={m: r.limits.phi_max if r.limits.phi_max is not None else math.pi
                      for m, r in robots.items()},
             world=(min(xs) - reach, min(ys) - reach, max(xs) + reach, max(ys) + reach),
+            drives=frozenset(j for j, p in enumerate(config.scenario or []) if p.kind == "drive"),
         )
 
     def in_world(self, x: float, y: float) -> bool:
@@ -172,6 +176,12 @@ def check(msg: Header, b: Bounds) -> None:
         _state(msg, b)
     elif isinstance(msg, Telemetry):
         _telemetry(msg, b)
+    elif isinstance(msg, Motion):
+        _pose(msg.q, b, msg.module, msg.sim_time, msg)
+        for value in msg.rear:
+            if not math.isfinite(value) or abs(value) > TELEMETRY_BOUND:
+                raise Rejected(OUT_OF_RANGE, f"{_who(msg)}: rear motion {msg.rear} not finite "
+                                             f"within ±{TELEMETRY_BOUND:g}")
     elif isinstance(msg, Event):
         _event(msg, b)
     elif isinstance(msg, Assignment):
@@ -237,7 +247,8 @@ def _state(msg: ModuleState, b: Bounds) -> None:
     if me in (msg.leader, msg.docked_to):
         raise Rejected(SELF_REFERENCE, f"{_who(msg)}: leader {msg.leader!r}, docked_to "
                                        f"{msg.docked_to!r}: itself")
-    if (msg.phase == "docked") != (msg.docked_to is not None):
+    if (msg.phase == "docked" and msg.docked_to is None) or (
+            msg.docked_to is not None and msg.phase not in ("docked", "driving")):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: phase {msg.phase} with docked_to "
                                      f"{msg.docked_to!r}")
     if msg.phase == "docking" and msg.leader is None:
@@ -277,7 +288,7 @@ def _telemetry(msg: Telemetry, b: Bounds) -> None:
     tr, rb = msg.truth, msg.robot
     if tr.target_frame is not None:
         _world_pose(tr.target_frame, "target frame", b, msg)
-    for name in ("e", "theta1", "theta2", "phi", "heading_error"):
+    for name in ("e", "theta1", "theta2", "phi", "heading_error", "coupler_angle"):
         _number(getattr(tr, name), TELEMETRY_BOUND, f"truth.{name}", msg)
     if rb.controller not in ("", b.controller):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: controller {rb.controller[:40]!r}, "
@@ -340,8 +351,13 @@ def _assignment(msg: Assignment, b: Bounds) -> None:
     _known([msg.to, msg.leader], b, "addressee or leader", msg)
     if msg.leader == msg.to:
         raise Rejected(SELF_REFERENCE, f"{_who(msg)}: {msg.to} to dock to itself")
+    if (msg.task == "drive") != (msg.drive is not None):
+        raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with drive {msg.drive!r}")
+    if msg.drive is not None and msg.drive not in b.drives:
+        raise Rejected(INCONSISTENT, f"{_who(msg)}: phase {msg.drive} is not a drive of the "
+                                     f"run's scenario")
     if msg.task in ("dock", "undock") and msg.leader is None or (
-            msg.task not in ("dock", "stage", "undock") and msg.leader is not None):
+            msg.task not in ("dock", "stage", "undock", "drive") and msg.leader is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with leader {msg.leader!r}")
     if msg.task != "undock" and (msg.distance is not None or msg.speed is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with a back-out")

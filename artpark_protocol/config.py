@@ -37,6 +37,7 @@ from pydantic import (
 )
 
 from artpark_core.avoidance import AvoidanceSettings
+from artpark_core.chain_model import Infeasible, check_drive
 from artpark_core.controllers import make_controller
 from artpark_core.estimation import DEFAULT_ESTIMATOR, ESTIMATORS
 from artpark_core.kinematics import slot_poses
@@ -444,6 +445,16 @@ def check_scenario(config: SwarmConfig) -> None:
                         raise ValueError(f"{where}.at.{i}: {mid!r} is not docked to anything at "
                                          f"this point")
             links = set() if spec.at == "all" or links is None else split_links(links, spec.at)
+        elif isinstance(spec, DrivePhase):
+            n_links = len(ids) - 1
+            if links is not None and len(links) != n_links:
+                raise ValueError(f"{where}: the chain must be assembled first ({len(links)} of "
+                                 f"{n_links} links stand at this point)")
+            try:
+                check_drive(spec.speed, spec.curvatures(),
+                            [config.robot_for(m) for m in ids])
+            except Infeasible as exc:
+                raise ValueError(f"{where}: {exc}") from None
         elif isinstance(spec, DispersePhase):
             movers = list(spec.modules) if spec.modules != "all" else (
                 [p.id for p in spec.poses] if spec.poses is not None else None)
@@ -542,8 +553,8 @@ class StartSettings(_Strict):
                 for mid, (x, y, psi) in zip(self.chain, poses, strict=True)]
 
 
-PhaseKind = Literal["assemble", "split", "disperse", "hold", "reassemble"]
-PHASE_KINDS: tuple[str, ...] = ("assemble", "split", "disperse", "hold", "reassemble")
+PhaseKind = Literal["assemble", "split", "disperse", "hold", "reassemble", "drive"]
+PHASE_KINDS: tuple[str, ...] = ("assemble", "split", "disperse", "hold", "reassemble", "drive")
 
 
 class AssemblePhase(_Strict):
@@ -635,6 +646,62 @@ class DispersePhase(_Strict):
         return self
 
 
+class DriveCircle(_Strict):
+    """A circle for the head's P: its radius and which way it turns."""
+
+    radius: float = Field(gt=0, le=WORLD_BOUND, description="radius [m]")
+    turn: Literal["left", "right"] = Field("left", description="left or right")
+
+
+class DrivePhase(_Strict):
+    """``drive``: the assembled chain drives as one robot (``robot.coupling: pin``): the head's
+    P follows a path — ``circle``, or a ``curvature`` profile [[s, κ], …] (κ [1/m] linear in
+    the arc length s [m] between the points, constant beyond them; left positive) — at
+    ``speed`` for ``length`` metres, every follower following its leader
+    (:mod:`artpark_core.chain_model`). Ok when the head has driven it and the couplers stayed
+    within ``max_gap`` of each other throughout."""
+
+    speed: float = Field(0.1, gt=0, le=10, description="speed of the head's P [m/s]")
+    length: float = Field(gt=0, le=WORLD_BOUND, description="path length to drive [m]")
+    circle: DriveCircle | None = Field(None, description="a circle")
+    curvature: list[tuple[float, float]] | None = Field(
+        None, min_length=1, max_length=10_000,
+        description="[[s, kappa], ...]: the path's curvature [1/m] along its length s [m]")
+    max_gap: float = Field(0.001, gt=0, le=1, description="couplers at most this far apart [m]")
+    time_limit: float | None = Field(None, gt=0, le=MAX_WAIT * 100,
+                                     description="sim seconds the phase may take")
+
+    @model_validator(mode="after")
+    def _one_path(self) -> DrivePhase:
+        if (self.circle is None) == (self.curvature is None):
+            raise ValueError("give either circle or curvature")
+        if self.curvature is not None:
+            s = [p[0] for p in self.curvature]
+            if any(b < a for a, b in zip(s, s[1:], strict=False)):
+                raise ParamError("curvature", "the arc lengths s must not decrease")
+            if any(abs(v) > 1e3 for p in self.curvature for v in p):
+                raise ParamError("curvature", "values beyond 1000")
+        return self
+
+    def curvature_at(self, s: float) -> float:
+        """κ [1/m] of the path at arc length ``s`` [m]."""
+        if self.circle is not None:
+            return (1.0 if self.circle.turn == "left" else -1.0) / self.circle.radius
+        assert self.curvature is not None
+        pts = self.curvature
+        if s <= pts[0][0]:
+            return pts[0][1]
+        for (s0, k0), (s1, k1) in zip(pts, pts[1:], strict=False):
+            if s <= s1:
+                return k0 if s1 == s0 else k0 + (k1 - k0) * (s - s0) / (s1 - s0)
+        return pts[-1][1]
+
+    def curvatures(self) -> list[float]:
+        """Every curvature the path takes at its corners (its extremes lie among them)."""
+        return [self.curvature_at(0.0)] if self.circle is not None else [
+            k for _, k in self.curvature or []]
+
+
 class HoldPhase(_Strict):
     """``hold``: every module stands still for ``time``."""
 
@@ -643,7 +710,7 @@ class HoldPhase(_Strict):
 
 PHASE_MODELS: dict[str, type[BaseModel]] = {
     "assemble": AssemblePhase, "reassemble": AssemblePhase, "split": SplitPhase,
-    "disperse": DispersePhase, "hold": HoldPhase}
+    "disperse": DispersePhase, "hold": HoldPhase, "drive": DrivePhase}
 
 
 class PhaseSpec(_Strict):
@@ -651,7 +718,7 @@ class PhaseSpec(_Strict):
     ``{split: {at: all}}`` or ``{hold: {time: 2}}``."""
 
     kind: PhaseKind = Field(description="the phase (the mapping's one key)")
-    spec: AssemblePhase | SplitPhase | DispersePhase | HoldPhase = Field(
+    spec: AssemblePhase | SplitPhase | DispersePhase | HoldPhase | DrivePhase = Field(
         description="its settings (the key's value)")
 
     @model_validator(mode="before")

@@ -8,6 +8,9 @@ key                                     topic                       sender
 ``clock``                               :data:`CLOCK`               coordinator
 ``module/<id>/state``                   :data:`STATE`               module <id>
 ``module/<id>/telemetry``               :data:`TELEMETRY`           module <id>
+``module/<id>/motion``                  :data:`MOTION`              module <id> (driving as
+                                                                    one chain: its follower
+                                                                    follows it)
 ``module/<id>/event``                   :data:`MODULE_EVENT`        module <id>
 ``coordinator/event``                   :data:`COORDINATOR_EVENT`   coordinator
 ``coordinator/assign/<id>``             :data:`ASSIGN`              coordinator (to module <id>)
@@ -34,6 +37,7 @@ from artpark_protocol.ids import COORDINATOR, PREFIX, RECORDER, RESERVED, check_
 CLOCK = "clock"
 STATE = "state"
 TELEMETRY = "telemetry"
+MOTION = "motion"
 MODULE_EVENT = "module_event"
 COORDINATOR_EVENT = "coordinator_event"
 ASSIGN = "assign"
@@ -44,7 +48,7 @@ PROGRESS = "progress"
 ALIVE = "alive"
 
 _MODULE_TOPICS = {"state": STATE, "telemetry": TELEMETRY, "event": MODULE_EVENT,
-                  "status": STATUS}
+                  "status": STATUS, "motion": MOTION}
 
 
 def _is_module(chunk: str) -> bool:
@@ -76,7 +80,7 @@ class Key:
         recorder for its progress, the coordinator for everything else."""
         if self.topic == PROGRESS:
             return RECORDER
-        if self.topic in (STATE, TELEMETRY, MODULE_EVENT, STATUS, ALIVE):
+        if self.topic in (STATE, TELEMETRY, MOTION, MODULE_EVENT, STATUS, ALIVE):
             assert self.member is not None
             return self.member
         return COORDINATOR
@@ -127,6 +131,8 @@ class KeySpace:
         self.clock = f"{self.root}/clock"
         self.states = f"{self.root}/module/*/state"
         """Every module's state."""
+        self.motions = f"{self.root}/module/*/motion"
+        """Every module's motion (a driving chain's followers hear their leaders')."""
         self.coordinator_all = f"{self.root}/coordinator/**"
         """Everything the coordinator publishes but the clock."""
         self.coordinator_event = f"{self.root}/coordinator/event"
@@ -139,6 +145,9 @@ class KeySpace:
 
     def state(self, module: str) -> str:
         return f"{self.root}/module/{_module(module)}/state"
+
+    def motion(self, module: str) -> str:
+        return f"{self.root}/module/{_module(module)}/motion"
 
     def telemetry(self, module: str) -> str:
         return f"{self.root}/module/{_module(module)}/telemetry"

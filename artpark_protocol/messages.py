@@ -44,13 +44,17 @@ FloatNaN = Annotated[
 ]
 """A float that may be NaN (or ±inf); encoded as JSON null, decoded from null as NaN."""
 
-Task = Literal["idle", "dock", "hold", "stage", "undock"]
+Task = Literal["idle", "dock", "hold", "stage", "undock", "drive"]
 """What the coordinator asks of a module: stand still, dock to a leader, hold still (head),
 drive to a pose and wait there (a staging pose near its slot until its leader stands, in
-parallel assembly; a goal of a disperse phase), open the latch to its leader (and back out)."""
-Phase = Literal["idle", "docking", "docked", "holding", "staging", "waiting", "undocking"]
+parallel assembly; a goal of a disperse phase), open the latch to its leader (and back out),
+drive as part of the assembled chain (the head along the phase's path, a follower after its
+leader)."""
+Phase = Literal["idle", "docking", "docked", "holding", "staging", "waiting", "undocking",
+                "driving"]
 """What a module is doing: nothing, docking, docked (attached), holding (the head), driving to
-a pose (staging), standing there (waiting), backing out of a link (undocking)."""
+a pose (staging), standing there (waiting), backing out of a link (undocking), the head
+driving the chain (driving; its followers stay docked)."""
 
 Id = Annotated[str, Field(pattern=ID_PATTERN)]
 
@@ -129,6 +133,21 @@ class ResumeRecord(_Strict):
     gap: float
 
 
+class DriveRecord(_Strict):
+    """How a drive phase went, on the truth: the off-tracking of the last rear axle (its
+    largest distance from the head's path) [m], the largest gap between two couplers that
+    should meet [m] (and that as the drive began), the largest velocity of an axle across its
+    body [m/s] (from successive states), and the least margin of a joint to its limit [deg]
+    (None: no limit)."""
+
+    off_tracking: float = 0.0
+    max_gap: float = 0.0
+    start_gap: float = 0.0
+    """[m] the largest gap as the drive began (what the docks left)"""
+    max_lateral_velocity: float = 0.0
+    joint_margin_deg: float | None = None
+
+
 class PhaseRecord(_Strict):
     """One phase of a scenario: its kind, when it started and ended [sim s] (None: not yet),
     whether it did what it set out to (None: not over), the docks confirmed and the
@@ -142,6 +161,8 @@ class PhaseRecord(_Strict):
     docks: int = 0
     collisions: int = 0
     reason: str = ""
+    drive: DriveRecord | None = None
+    """a drive phase: how it went"""
 
 
 class Ledger(_Strict):
@@ -214,7 +235,7 @@ class TruthView(_Strict):
 
     ``target_frame`` [x, y, heading] (world) offered by the leader; e, θ1, θ2 of the truth in
     that frame (DESIGN §2); ``phi`` the body angle; ``heading_error`` the truth's heading in
-    the frame, wrapped [rad].
+    the frame, wrapped [rad]; ``coupler_angle`` the pin's angle while the chain drives.
     """
 
     target_frame: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
@@ -223,6 +244,8 @@ class TruthView(_Strict):
     theta2: FloatNaN = math.nan
     phi: FloatNaN = math.nan
     heading_error: FloatNaN = math.nan
+    coupler_angle: FloatNaN = math.nan
+    """β [rad] while the chain drives: the leader's rear heading minus this front heading"""
 
 
 class RobotView(_Strict):
@@ -247,6 +270,15 @@ class RobotView(_Strict):
     """the safety filter changed the controller's command this step"""
     clearance: FloatNaN = math.nan
     """[m] the smallest clearance between its covers and a neighbour's (beyond the margin)"""
+
+
+class Motion(Header):
+    """Module → its follower, each step while the chain drives (published before it moves): its
+    state ``q`` at the step's start and how its rear axle moves during the step, ``rear`` =
+    [speed along the rear heading, rear heading rate] (:mod:`artpark_core.chain_model`)."""
+
+    q: Annotated[list[float], Field(min_length=4, max_length=4)]
+    rear: Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
 class Telemetry(Header):
@@ -282,6 +314,8 @@ class Assignment(Header):
     """undock: how far [m] to back straight out once the latch opens (None: stand)"""
     speed: float | None = Field(None, gt=0, le=10, allow_inf_nan=False)
     """undock: at what speed [m/s] to back out"""
+    drive: int | None = Field(None, ge=0, le=1000)
+    """drive: the scenario phase (its index in the config) whose path the chain drives"""
 
 
 class Chain(Header, Ledger):
@@ -322,12 +356,14 @@ class Status(Header):
     (None: it never did)"""
 
 
-Message = Tick | ModuleState | Telemetry | Event | Assignment | Chain | Resume | Status
+Message = (Tick | ModuleState | Telemetry | Motion | Event | Assignment | Chain | Resume
+           | Status)
 
 MODEL_OF_TOPIC: dict[str, type[Header]] = {
     keys.CLOCK: Tick,
     keys.STATE: ModuleState,
     keys.TELEMETRY: Telemetry,
+    keys.MOTION: Motion,
     keys.MODULE_EVENT: Event,
     keys.COORDINATOR_EVENT: Event,
     keys.ASSIGN: Assignment,

@@ -14,6 +14,8 @@ role (user)     may publish (put) / declare a token        may subscribe to / re
 ==============  =========================================  =================================
 module ``X``    ``module/X/**`` / ``alive/X``               ``clock`` (which carries the
                                                             others' states),
+                                                            ``module/*/motion`` (a
+                                                            driving chain's),
                                                             ``coordinator/**``,
                                                             ``alive/coordinator``
                 query ``coordinator/resume/X``;             queries on ``module/X/status``
@@ -107,7 +109,7 @@ would leave a member at all."""
 def acl_config(keys: KeySpace, modules: list[str]) -> dict[str, Any]:
     """zenoh's ``access_control`` section for swarm ``keys.swarm`` with these modules (the table
     of the module docstring); default deny."""
-    module_reads = [keys.clock, keys.coordinator_all, keys.alive(COORDINATOR)]
+    module_reads = [keys.clock, keys.coordinator_all, keys.alive(COORDINATOR), keys.motions]
     rules = [
         _rule("read-all", [keys.all], READ_MESSAGES, "ingress"),
         _rule("deliver-all", [keys.all], DELIVER_MESSAGES, "egress"),

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -60,6 +61,26 @@ def check_zenoh_file(config: SwarmConfig, config_path: Path) -> None:
             raise UserError(f"{config_path}: zenoh.json5: {text}") from None
 
 
+def drive_limits(config: SwarmConfig) -> list[str]:
+    """For each drive phase: the sharpest curvature it asks for, and the largest the chain can
+    follow without slip at its joint limit (:func:`artpark_core.chain_model.max_curvature`)."""
+    from artpark_core.chain_model import max_curvature
+
+    robots = [config.robot_for(m) for m in config.module_ids]
+    limits = [r.limits.phi_max for r in robots if r.limits.phi_max is not None]
+    out = []
+    for j, phase in enumerate(config.scenario or []):
+        if phase.kind != "drive":
+            continue
+        sharpest = max(abs(k) for k in phase.spec.curvatures())  # type: ignore[union-attr]
+        most = (f"{max_curvature(min(limits), robots):.3g} 1/m at its "
+                f"{math.degrees(min(limits)):g} deg joint limit" if limits else "any curvature "
+                "(no joint limit)")
+        out.append(f"scenario.{j}.drive: sharpest curvature {sharpest:g} 1/m; the "
+                   f"{len(robots)}-module chain can follow {most}")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from artpark_protocol.config import config_schema, load_config
 
@@ -71,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         check_zenoh_file(config, args.config)
     if args.command == "validate":
         sys.stdout.write(f"OK {args.config}: {config.summary_line()}\n")
+        for line in drive_limits(config):
+            sys.stdout.write(f"  {line}\n")
         return 0
     if args.command == "module":
         from artpark_protocol.runtime import setup_logging

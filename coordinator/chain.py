@@ -92,6 +92,7 @@ class Action:
     rank: int = 0
     distance: float | None = None
     speed: float | None = None
+    drive: int | None = None
     event: str = ""
     text: str = ""
     data: dict[str, Any] = field(default_factory=dict)

@@ -31,18 +31,21 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from artpark_core.chain_model import Infeasible, check_drive
 from artpark_core.contact import contacts
+from artpark_core.kinematics import front_coupler, rear_coupler, rear_frame
 from artpark_core.robot import RobotParams
 from artpark_core.scatter import ScatterError, scatter_poses
 from artpark_protocol.config import (
     AssemblePhase,
     DispersePhase,
+    DrivePhase,
     HoldPhase,
     PhaseSpec,
     SplitPhase,
     SwarmConfig,
 )
-from artpark_protocol.messages import ModuleState, PhaseRecord
+from artpark_protocol.messages import DriveRecord, ModuleState, PhaseRecord
 from coordinator.assembly import least_travel, plan_chain, plan_rest
 from coordinator.chain import Action, ChainBuilder
 
@@ -157,6 +160,65 @@ def overlapping_goal(goals: Mapping[str, np.ndarray], standing: Mapping[str, np.
     return None
 
 
+class DriveWatch:
+    """A driving chain (``order``, head first) seen on the truth, step by step: the couplers'
+    gaps, the axles' lateral velocities (from successive states, at the mean heading), the
+    joints' margins, and the paths of the head's P and of the last rear axle."""
+
+    def __init__(self, order: Sequence[str], robots: Sequence[RobotParams], period: float
+                 ) -> None:
+        self.order, self.robots, self.period = list(order), list(robots), period
+        self.max_gap = 0.0
+        self.start_gap = 0.0
+        self.max_lateral = 0.0
+        self.margin: float | None = None
+        self.head_path: list[np.ndarray] = []
+        self.tail_path: list[np.ndarray] = []
+        self._prev: np.ndarray | None = None
+
+    def update(self, last: Mapping[str, ModuleState]) -> None:
+        q = np.array([last[m].q for m in self.order], dtype=float)
+        gaps = [float(np.hypot(*(front_coupler(q[i], self.robots[i])
+                                 - rear_coupler(q[i - 1], self.robots[i - 1]))))
+                for i in range(1, len(q))]
+        if self._prev is None:
+            self.start_gap = max(gaps, default=0.0)
+        self.max_gap = max([self.max_gap, *gaps])
+        for r, qi in zip(self.robots, q, strict=True):
+            if r.limits.phi_max is not None:
+                m = math.degrees(r.limits.phi_max - abs(float(qi[3])))
+                self.margin = m if self.margin is None else min(self.margin, m)
+        if self._prev is not None:
+            for r, a, b in zip(self.robots, self._prev, q, strict=True):
+                for pa, pb in ((a[:3], b[:3]), (rear_frame(a, r), rear_frame(b, r))):
+                    h = 0.5 * (pa[2] + pb[2])
+                    d = (pb[:2] - pa[:2]) / self.period
+                    self.max_lateral = max(self.max_lateral,
+                                           abs(float(-math.sin(h) * d[0] + math.cos(h) * d[1])))
+        if self._prev is None:  # the path behind the head: the chain's line as it set off
+            for r, qi in zip(self.robots[::-1], q[::-1], strict=True):
+                self.head_path += [rear_frame(qi, r)[:2].copy(), qi[:2].copy()]
+        self._prev = q
+        self.head_path.append(q[0, :2].copy())
+        self.tail_path.append(rear_frame(q[-1], self.robots[-1])[:2].copy())
+
+    def record(self) -> DriveRecord:
+        """What the drive came to; the off-tracking: the last rear axle's largest distance
+        from the polyline of the head's P (behind the head's start: the line the chain stood
+        on)."""
+        head = np.asarray(self.head_path)
+        worst = 0.0
+        if len(head) >= 2:
+            a, ab = head[:-1], np.diff(head, axis=0)
+            len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+            for p in self.tail_path:
+                s = np.clip(np.einsum("ij,ij->i", p - a, ab) / len2, 0.0, 1.0)
+                d = np.hypot(*(a + s[:, None] * ab - p).T)
+                worst = max(worst, float(d.min()))
+        return DriveRecord(off_tracking=worst, max_gap=self.max_gap, start_gap=self.start_gap,
+                           max_lateral_velocity=self.max_lateral, joint_margin_deg=self.margin)
+
+
 class Scenario:
     """The phases of ``config`` over one run."""
 
@@ -183,6 +245,8 @@ class Scenario:
         """split: the followers still backing out, and how far each goes [m]"""
         self.goals: dict[str, np.ndarray] = {}
         """disperse: each mover's goal [x, y, heading]"""
+        self.watch: DriveWatch | None = None
+        """drive: what the truth says of it"""
         self.builder = self._first_builder() if builder is None else builder
         for rec in ledger:
             if rec.ok is None and rec.kind in ASSEMBLY_KINDS:
@@ -228,9 +292,8 @@ class Scenario:
 
     @property
     def assembled(self) -> bool:
-        """Every phase ok, the last one an assembly that completed."""
-        return self.ok and self.phases[-1].kind in ASSEMBLY_KINDS and self.builder.complete \
-            and not self.builder.broken
+        """Every phase ok, and at the end every module alive in one chain."""
+        return self.ok and self.builder.complete and not self.builder.broken
 
     @property
     def kind(self) -> str:
@@ -286,6 +349,21 @@ class Scenario:
                 if not left:
                     return actions + self._end(t, True, f"{len(self.goals)} modules at their "
                                                         f"goals")
+            elif isinstance(spec, DrivePhase):
+                assert self.watch is not None
+                self.watch.update(b.last)
+                head = b.order[0]
+                if self._answered(head, "holding") and all(
+                        self._answered(m, "docked") for m in b.order[1:]):
+                    rec = self.watch.record()
+                    assert self.record is not None
+                    self.record.drive = rec
+                    ok = rec.max_gap <= spec.max_gap
+                    return actions + self._end(t, ok, (
+                        f"drove {spec.length:g} m: couplers at most {rec.max_gap * 1000:.3f} mm "
+                        f"apart ({rec.start_gap * 1000:.3f} mm as docked; limit "
+                        f"{spec.max_gap * 1000:g}), last rear axle "
+                        f"{rec.off_tracking * 1000:.1f} mm off the head's path"))
             elif isinstance(spec, HoldPhase):
                 assert self.record is not None
                 if t - self.record.start >= spec.time - 1e-9:
@@ -339,6 +417,24 @@ class Scenario:
                                   text=f"split: {', '.join(self.splitting) or 'nothing'} "
                                        f"undock and back out",
                                   data={"undock": dict(self.splitting)}))
+        elif isinstance(spec, DrivePhase):
+            if not b.complete or b.broken or b.lost:
+                raise PhaseFailed(f"the chain is not assembled ({len(b.links)} of "
+                                  f"{len(b.order) - 1} links)")
+            robots = [self.config.robot_for(m) for m in b.order]
+            try:
+                check_drive(spec.speed, spec.curvatures(), robots)
+            except Infeasible as exc:
+                raise PhaseFailed(str(exc)) from None
+            self.watch = DriveWatch(b.order, robots, self.config.sim.control_period)
+            for m in b.order:
+                lead = b.leader_of.get(m)
+                actions.append(Action("assign", module=m, task="drive", leader=lead,
+                                      rank=b.rank[m], drive=self.index))
+            actions.append(Action("event", event="drive",
+                                  text=f"{' <- '.join(b.order)} drives {spec.length:g} m at "
+                                       f"{spec.speed:g} m/s",
+                                  data={"order": b.order, "length": spec.length}))
         elif isinstance(spec, DispersePhase):
             linked = {m for link in self._links() for m in link}
             movers = ([m for m in spec.modules if m in alive] if spec.modules != "all" else

@@ -51,6 +51,7 @@ from artpark_protocol.messages import (
     Chain,
     Event,
     ModuleState,
+    Motion,
     Resume,
     Status,
     Telemetry,
@@ -60,6 +61,7 @@ from artpark_protocol.messages import (
 )
 from artpark_protocol.runtime import Backoff, Doorbell, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
+from modules.chain_link import ChainFollower
 from modules.leader_state import StateCache
 from modules.robot import RobotSide
 from modules.world import WorldSide
@@ -108,6 +110,9 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         pub_state = s.declare_publisher(keys.state(module_id), congestion_control=block)
         pub_tel = s.declare_publisher(keys.telemetry(module_id), congestion_control=block)
         pub_event = s.declare_publisher(keys.module_event(module_id), congestion_control=block)
+        pub_motion = s.declare_publisher(keys.motion(module_id), congestion_control=block)
+        follows = ChainFollower(s, keys, bounds, bell)
+        """driving docked in a chain: the leader's motion messages"""
 
         def event(kind: str, text: str, data: dict | None = None) -> None:
             step = max(last_step, 0)
@@ -257,7 +262,27 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 readings = replace(readings, position=position, neighbours=near)
             else:  # localisation still (staging drives on it), no neighbours sensed
                 readings = replace(readings, position=world.surroundings({})[0])
+            driving = robot.assignment is not None and robot.assignment.task == "drive"
+            follows.follow(robot.docked_to if driving else None)
+            follows.drain(dropped)  # (others' chains drive too: let theirs go every step)
+            if driving and robot.docked_to is not None:
+                lead_state = cache.newest.get(robot.docked_to)
+                if robot.drive_steps == 0 or (lead_state is not None
+                                              and lead_state.phase == "driving"):
+                    motion = follows.wait(k, config.sim.step_timeout / 4, stop, dropped)
+                    if motion is None:
+                        log.warning("[%d] no motion from %s within %g s: standing", k,
+                                    robot.docked_to, config.sim.step_timeout / 4)
+                    else:
+                        beta = world.coupler_angle(np.asarray(motion.q, dtype=float))
+                        truth.coupler_angle = beta
+                        readings = replace(readings, coupler_angle=beta,
+                                           leader_rear=(motion.rear[0], motion.rear[1]))
             u, view = robot.step(readings)
+            if driving and robot.rear is not None:
+                pub_motion.put(encode(Motion(swarm=swarm, module=module_id, step=k, sim_time=t,
+                                             q=[float(x) for x in q],
+                                             rear=[float(x) for x in robot.rear])))
             for note in robot.take_notes():
                 log.info("[%d] %s", k, note)
             if robot.phase == "docked" and docked_since is None:

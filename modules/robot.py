@@ -52,13 +52,20 @@ import numpy as np
 
 from artpark_core.arrival import Arrival
 from artpark_core.avoidance import Avoider
+from artpark_core.chain_model import follower_motion, head_command, joint_rate_for, rear_motion
 from artpark_core.controllers import Controller, make_controller
 from artpark_core.detour import Stillness, choose_via, detour_line, passed, virtual_target
 from artpark_core.estimation import Estimator, make_estimator
-from artpark_core.kinematics import beacons_in_target, docking_target, rear_frame, state_in_frame
+from artpark_core.kinematics import (
+    beacons_in_target,
+    docking_target,
+    heading_rate,
+    rear_frame,
+    state_in_frame,
+)
 from artpark_core.robot import RobotParams
 from artpark_protocol.checks import CONTRADICTORY, SELF_REFERENCE, UNKNOWN_ID
-from artpark_protocol.config import SwarmConfig
+from artpark_protocol.config import DrivePhase, SwarmConfig
 from artpark_protocol.messages import MISADDRESSED, Assignment, Event, Phase, Rejected, RobotView
 from modules.sensors import Readings
 
@@ -136,6 +143,16 @@ class RobotSide:
         """how long each sensed neighbour has stood still"""
         self.detour: Detour | None = None
         """the detour under way (None: none)"""
+        self.drive: DrivePhase | None = None
+        """the drive under way (task ``drive``)"""
+        self.driven = 0.0
+        """[m] the head: how far it has driven on the drive's path"""
+        self.drive_steps = 0
+        """steps driven since the drive task came (0: the first is next — the whole chain sets
+        off in it, so a follower waits for its leader's motion then)"""
+        self.rear: tuple[float, float] | None = None
+        """driving: this step's motion of its rear axle (speed, rear heading rate), for its
+        follower"""
         self.backout = 0
         """undocking: the steps of backing out left"""
         self.backout_speed = 0.0
@@ -170,7 +187,8 @@ class RobotSide:
             return Rejected(UNKNOWN_ID, f"{a.task} {a.leader!r}: not a module of the run")
         if a.leader == self.id:
             return Rejected(SELF_REFERENCE, f"{a.task} {a.leader!r}: itself")
-        if self.docked_to is not None and not (a.task == "undock" and a.leader == self.docked_to):
+        if self.docked_to is not None and not (a.task in ("undock", "drive")
+                                               and a.leader == self.docked_to):
             return Rejected(CONTRADICTORY, f"{a.task} {a.leader or ''}".strip()
                             + f" while docked to {self.docked_to}: ignored")
         return None
@@ -222,6 +240,12 @@ class RobotSide:
                 self.backout = backout_steps(a.distance, a.speed, self.period)
                 self.backout_speed = a.distance / (self.backout * self.period)
                 self.phase = "undocking"
+        elif a.task == "drive" and a.drive is not None:
+            spec = self.config.phases()[a.drive].spec
+            assert isinstance(spec, DrivePhase)  # (checks: a drive phase of the run)
+            self.drive, self.driven, self.drive_steps = spec, 0.0, 0
+            if a.leader is None:
+                self.phase = "driving"
         elif a.task == "hold":
             self.phase = "holding"
         elif a.task == "idle":
@@ -248,6 +272,9 @@ class RobotSide:
         self.stillness.update(readings.neighbours)
         if self.phase == "undocking":
             return self._back_out(view)
+        self.rear = None
+        if self.assignment is not None and self.assignment.task == "drive":
+            return self._drive(readings, view)
         if self.phase == "docking" and readings.latched:
             self.phase = "docked"
             self.docked_to = self.leader
@@ -268,6 +295,40 @@ class RobotSide:
                                                           and self.avoider.backoff_left > 0)
         if moving and self.config.avoidance.enabled and not self.engage:
             u = self._avoid(u, readings, view)  # (arrived and stopped: nothing to filter)
+        self.u = u
+        view.v, view.omega = float(u[0]), float(u[1])
+        return u, view
+
+    def _drive(self, readings: Readings, view: RobotView) -> tuple[np.ndarray, RobotView]:
+        """The chain drives as one robot (:mod:`artpark_core.chain_model`). The head: its P
+        along the phase's path at its speed, on odometry (the arc length driven), until it has
+        driven the path's length — then ``holding``. A follower: its P where its leader's rear
+        axle carries the pin (:func:`~artpark_core.chain_model.follower_motion`, from the
+        leader's message and the pin's encoder), its joint as its rear axle's no-slip demands;
+        ``driving`` while its leader moves, ``docked`` once it stands. Either way its own rear
+        axle's motion this step is :attr:`rear`, for its follower."""
+        assert self.drive is not None
+        self.drive_steps += 1
+        p, phi, dt = self.params, readings.phi, self.period
+        if self.docked_to is None:  # the head
+            left = self.drive.length - self.driven
+            if left <= 1e-12:
+                self.phase, u = "holding", np.zeros(2)
+            else:
+                v = min(self.drive.speed, left / dt)
+                u = np.array(head_command(v, self.drive.curvature_at(self.driven), phi, p))
+                self.driven += v * dt
+        elif readings.leader_rear is not None and readings.coupler_angle is not None:
+            v_r, pr = readings.leader_rear
+            v, psidot = follower_motion(v_r, pr, readings.coupler_angle,
+                                        self.config.robot_for(self.docked_to).rear_coupler,
+                                        p.front_coupler)
+            u = np.array([v, joint_rate_for(psidot, v, phi, p)])
+            self.phase = "driving" if abs(v_r) > 0 or abs(pr) > 0 else "docked"
+        else:
+            u, self.phase = np.zeros(2), "docked"
+        psidot = heading_rate(phi, float(u[0]), float(u[1]), p.l1, p.l2)
+        self.rear = rear_motion(float(u[0]), psidot, float(u[1]), phi, p)
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
         return u, view

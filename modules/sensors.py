@@ -28,3 +28,9 @@ class Readings:
     neighbours: dict[str, np.ndarray] = field(default_factory=dict)
     """the modules within ``avoidance.range``: id → [x, y, ψ, φ] in the world (noisy, one step
     old: a stand-in for a range sensor or vehicle-to-vehicle messages)"""
+    coupler_angle: float | None = None
+    """driving docked in a chain: the pin's angle β = leader's rear heading − own heading [rad]
+    (an encoder on the pin)"""
+    leader_rear: tuple[float, float] | None = None
+    """driving docked in a chain: how the leader's rear axle moves this step, (speed along its
+    rear heading [m/s], rear heading rate [rad/s]) — its own message (vehicle to vehicle)"""

@@ -169,6 +169,11 @@ class WorldSide:
         hidden = hidden_beacons(q[:2], beacons_world(leader_q, lp), bodies)
         return np.where(hidden, np.nan, b) if hidden.any() else b
 
+    def coupler_angle(self, leader_q: np.ndarray) -> float:
+        """The pin encoder: β = the leader's rear heading − this module's heading [rad],
+        wrapped, on the truth (``leader_q`` (4,): the leader's truth)."""
+        return math.remainder(float(leader_q[2] - leader_q[3] - self.plant.q[2]), math.tau)
+
     def integrate(self, u: np.ndarray, engage: bool = False) -> None:
         """Advance the plant over one control period (``substeps`` RK4 steps, command held).
 

@@ -41,6 +41,10 @@ def default_blueprint(config: SwarmConfig) -> rrb.Blueprint:
         )
         for sig, title in SIGNALS
     ]
+    if any(p.kind == "drive" for p in config.scenario or []):  # the pins while driving
+        plots.append(rrb.TimeSeriesView(
+            origin="plots", contents=[f"plots/{m}/coupler_angle" for m in ids],
+            name="β coupler angle [rad]", plot_legend=rrb.PlotLegend(visible=False)))
     if config.scenario is not None:  # one bar per phase, named by its kind
         plots.append(rrb.TimeSeriesView(origin="scenario/phase", name="Scenario phase",
                                         plot_legend=rrb.PlotLegend(visible=True)))

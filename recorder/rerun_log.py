@@ -501,6 +501,9 @@ class RerunLog:
                 self._push(f"plots/{m}/{sig}", msg.step, msg.sim_time, value)
             else:
                 self.counts["nan_scalar"] += 1
+        if math.isfinite(msg.truth.coupler_angle):  # driving docked in a chain
+            self._push(f"plots/{m}/coupler_angle", msg.step, msg.sim_time,
+                       msg.truth.coupler_angle)
         tf = msg.truth.target_frame
         frame = np.asarray(tf, dtype=float) if all_finite(tf) else None
         self._draw_target(m, frame)

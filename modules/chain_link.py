@@ -1,0 +1,74 @@
+"""Driving docked in a chain: a follower hears how its leader moves, step by step.
+
+While an assembled chain drives as one robot (:mod:`artpark_core.chain_model`), each module
+publishes, every step before it moves, how its rear axle moves during the step
+(:class:`~artpark_protocol.messages.Motion` on ``module/<id>/motion``). Its follower needs that
+of the *same* step to move with it — so it waits for it: the head moves first, then its
+follower, and so on down the chain, one message per link and step (vehicle to vehicle).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from artpark_protocol.checks import Bounds, checked
+from artpark_protocol.keys import KeySpace
+from artpark_protocol.messages import Motion
+from artpark_protocol.runtime import Backoff, Doorbell, StopFlag
+
+FIFO = 256
+"""Motion messages held until taken."""
+
+
+class ChainFollower:
+    """The leader's motion messages (``follow``), by step. It listens to every module's motion
+    from the start — a subscription declared only once the drive begins would miss the first
+    messages while the hub learns of it — and keeps its leader's."""
+
+    def __init__(self, session: Any, keys: KeySpace, bounds: Bounds, bell: Doorbell) -> None:
+        import zenoh
+
+        self.bounds = bounds
+        self.bell = bell
+        self.leader: str | None = None
+        self._sub = session.declare_subscriber(keys.motions, zenoh.handlers.FifoChannel(FIFO))
+        session.declare_subscriber(keys.motions, bell.ring)
+        self._got: dict[int, Motion] = {}
+
+    def follow(self, leader: str | None) -> None:
+        """Keep ``leader``'s messages from now on (None: no one's)."""
+        if leader != self.leader:
+            self.leader, self._got = leader, {}
+
+    def wait(self, step: int, timeout: float, stop: StopFlag,
+             dropped: Callable[[str, ValueError], None]) -> Motion | None:
+        """The leader's motion of ``step``, waited for up to ``timeout`` wall seconds (None:
+        none came, or stopped)."""
+        deadline = time.monotonic() + timeout
+        backoff = Backoff(bell=self.bell)
+        while not stop:
+            self.drain(dropped)
+            m = self._got.pop(step, None)
+            if m is not None:
+                self._got = {k: v for k, v in self._got.items() if k > step}
+                return m
+            if time.monotonic() > deadline:
+                return None
+            backoff.wait()
+        return None
+
+    def drain(self, dropped: Callable[[str, ValueError], None]) -> None:
+        """Take the queued messages (the leader's kept, the others' let go)."""
+        while (sample := self._sub.try_recv()) is not None:
+            if self.leader is None:
+                continue
+            key = str(sample.key_expr)
+            try:
+                msg = checked(key, sample.payload.to_bytes(), self.bounds)
+            except ValueError as exc:
+                dropped(key, exc)
+                continue
+            if isinstance(msg, Motion) and msg.module == self.leader:
+                self._got[msg.step] = msg
