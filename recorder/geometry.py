@@ -11,7 +11,13 @@ import numpy as np
 
 from artpark_core import kinematics as kin
 from artpark_core.robot import RobotParams
-from artpark_protocol.config import DispersePhase, SplitPhase, SwarmConfig
+from artpark_protocol.config import (
+    AssemblePhase,
+    DispersePhase,
+    DrivePhase,
+    SplitPhase,
+    SwarmConfig,
+)
 
 TRAIL_SPACING = 0.005
 """A trail point is added once P moved this far from the last one [m]."""
@@ -115,11 +121,18 @@ def world_bounds(config: SwarmConfig, margin: float = 0.4) -> tuple[list[float],
 
 def scenario_points(config: SwarmConfig) -> list[tuple[float, float]]:
     """Points [m] a scenario's phases reach: the corners of each disperse region, each given
-    goal, and — splitting a chain the run starts with — where each module backs out to at
-    most (its place in the chain times the clearance, straight back)."""
+    goal, — splitting a chain the run starts with — where each module backs out to at most
+    (its place in the chain times the clearance, straight back), and the path of a drive whose
+    head is known (it stands where it started while the chain assembles)."""
     out: list[tuple[float, float]] = []
+    head = config.start.chain[0] if config.start is not None else None
     for phase in config.scenario or []:
         spec = phase.spec
+        if isinstance(spec, AssemblePhase):
+            head = spec.head if spec.head != "auto" else (
+                spec.order[0] if spec.order != "auto" else None)
+        elif isinstance(spec, DrivePhase) and head is not None:
+            out += drive_path(config.module(head).q0(), spec)
         if isinstance(spec, DispersePhase) and spec.region is not None:
             (cx, cy), (w, h) = spec.region.centre, spec.region.area
             out += [(cx + sx * w / 2, cy + sy * h / 2) for sx in (-1, 1) for sy in (-1, 1)]
@@ -131,6 +144,19 @@ def scenario_points(config: SwarmConfig) -> list[tuple[float, float]]:
                 back = i * spec.clearance
                 psi = math.radians(m.psi_deg)
                 out.append((m.x - back * math.cos(psi), m.y - back * math.sin(psi)))
+    return out
+
+
+def drive_path(q_head: Sequence[float], spec: DrivePhase, ds: float = 0.05
+               ) -> list[tuple[float, float]]:
+    """The path [m] of the head's P on a drive from ``q_head`` [x, y, ψ, …]: its curvature
+    integrated every ``ds`` metres."""
+    x, y, psi = float(q_head[0]), float(q_head[1]), float(q_head[2])
+    out = [(x, y)]
+    for k in range(int(math.ceil(spec.length / ds))):
+        psi += spec.curvature_at(k * ds) * ds
+        x, y = x + ds * math.cos(psi), y + ds * math.sin(psi)
+        out.append((x, y))
     return out
 
 

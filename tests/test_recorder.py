@@ -588,3 +588,22 @@ def test_the_world_view_frames_where_a_scenario_sends_the_modules():
     assert x0 <= tail.x - 4 * 0.3 + 1e-9
     plain = c.model_copy(update={"scenario": None})
     assert world_bounds(plain, margin=0.0)[0][1] - world_bounds(plain, margin=0.0)[0][0] < w
+
+
+def test_the_world_view_frames_the_path_a_drive_takes():
+    from artpark_core import chain_model as cm
+    from artpark_protocol.config import load_config
+    from recorder.geometry import drive_path, world_bounds
+
+    c = load_config(Path(__file__).resolve().parents[1] / "configs" / "drive.yaml")
+    spec = c.phases()[1].spec
+    path = drive_path(c.module("m1").q0(), spec, ds=0.01)
+    # the head's P as the chain model drives it (from a straight chain at m1's start)
+    robots = [c.robot_for(m) for m in c.module_ids]
+    z0 = np.zeros(cm.state_size(5))
+    z0[:3] = c.module("m1").q0()[:3]
+    _, zs = cm.drive(z0, spec.speed, spec.curvature_at, spec.length / spec.speed, 0.01, robots)
+    assert math.dist(path[-1], zs[-1, :2]) < 0.02
+    (x0, x1), (ny1, ny0) = world_bounds(c, margin=0.0)
+    assert all(x0 - 0.01 <= x <= x1 + 0.01 and -ny0 - 0.01 <= y <= -ny1 + 0.01
+               for x, y in path)  # (the view's path is drawn every 5 cm)
