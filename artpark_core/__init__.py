@@ -15,6 +15,7 @@ Modules, each one idea:
 * ``positioning`` — three-beacon resection (ToTal) with its quality; the paper's eqs 20–27
 * ``estimation`` — estimators by name: ``resection``, ``ekf``
 * ``planning.dubins`` — shortest forward paths of bounded curvature
+* ``planning.pursuit`` — pure pursuit of a path of waypoints
 * ``controllers`` — parking laws by name: ``paper`` (eqs 12–13), ``docking``
 * ``dock`` — the docking check
 * ``arrival`` — the robot side's "arrived": stop and engage the latch, on the estimate

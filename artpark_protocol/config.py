@@ -450,11 +450,15 @@ def check_scenario(config: SwarmConfig) -> None:
             if links is not None and len(links) != n_links:
                 raise ValueError(f"{where}: the chain must be assembled first ({len(links)} of "
                                  f"{n_links} links stand at this point)")
+            robots = [config.robot_for(m) for m in ids]
             try:
-                check_drive(spec.speed, spec.curvatures(),
-                            [config.robot_for(m) for m in ids])
+                check_drive(spec.speed, spec.curvatures(), robots)
             except Infeasible as exc:
                 raise ValueError(f"{where}: {exc}") from None
+            if spec.path is not None and spec.turns() and any(r.coupling == "rigid"
+                                                               for r in robots):
+                raise ValueError(f"{where}.path: a chain of rigid docks cannot turn; give a "
+                                 f"straight path or coupling: pin")
         elif isinstance(spec, DispersePhase):
             movers = list(spec.modules) if spec.modules != "all" else (
                 [p.id for p in spec.poses] if spec.poses is not None else None)
@@ -662,19 +666,38 @@ class DrivePhase(_Strict):
     within ``max_gap`` of each other throughout."""
 
     speed: float = Field(0.1, gt=0, le=10, description="speed of the head's P [m/s]")
-    length: float = Field(gt=0, le=WORLD_BOUND, description="path length to drive [m]")
+    length: float | None = Field(None, gt=0, le=WORLD_BOUND,
+                                 description="path length to drive [m] (with path: to its end "
+                                             "unless given)")
     circle: DriveCircle | None = Field(None, description="a circle")
     curvature: list[tuple[float, float]] | None = Field(
         None, min_length=1, max_length=10_000,
         description="[[s, kappa], ...]: the path's curvature [1/m] along its length s [m]")
+    path: list[tuple[float, float]] | None = Field(
+        None, min_length=2, max_length=10_000,
+        description="[[x, y], ...]: waypoints [m] (world) the head's P pursues (pure pursuit "
+                    "on its localisation, its curvature held within what the chain can "
+                    "follow)")
+    lookahead: float = Field(0.3, gt=0, le=100, description="pure pursuit's lookahead [m]")
+    curvature_rate: float = Field(
+        4.0, gt=0, le=1e4, description="pursuing a path: how fast the curvature may change "
+                                       "along it [1/m per m] (a smooth path keeps the "
+                                       "couplers together)")
     max_gap: float = Field(0.001, gt=0, le=1, description="couplers at most this far apart [m]")
     time_limit: float | None = Field(None, gt=0, le=MAX_WAIT * 100,
                                      description="sim seconds the phase may take")
 
     @model_validator(mode="after")
     def _one_path(self) -> DrivePhase:
-        if (self.circle is None) == (self.curvature is None):
-            raise ValueError("give either circle or curvature")
+        if sum(x is not None for x in (self.circle, self.curvature, self.path)) != 1:
+            raise ValueError("give one of circle, curvature or path")
+        if self.path is None and self.length is None:
+            raise ParamError("length", "needed with circle or curvature")
+        if self.path is not None:
+            if any(not (abs(x) <= WORLD_BOUND and abs(y) <= WORLD_BOUND) for x, y in self.path):
+                raise ParamError("path", f"waypoints beyond {WORLD_BOUND:g} m")
+            if any(a == b for a, b in zip(self.path, self.path[1:], strict=False)):
+                raise ParamError("path", "two waypoints in a row are the same")
         if self.curvature is not None:
             s = [p[0] for p in self.curvature]
             if any(b < a for a, b in zip(s, s[1:], strict=False)):
@@ -683,8 +706,17 @@ class DrivePhase(_Strict):
                 raise ParamError("curvature", "values beyond 1000")
         return self
 
+    def turns(self) -> bool:
+        """Whether the path turns anywhere."""
+        if self.path is not None:
+            d = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(self.path, self.path[1:],
+                                                             strict=False)]
+            return any(abs(u[0] * v[1] - u[1] * v[0]) > 1e-12 or u[0] * v[0] + u[1] * v[1] < 0
+                       for u, v in zip(d, d[1:], strict=False))
+        return any(k != 0 for k in self.curvatures())
+
     def curvature_at(self, s: float) -> float:
-        """κ [1/m] of the path at arc length ``s`` [m]."""
+        """κ [1/m] of the path at arc length ``s`` [m] (circle or curvature profile)."""
         if self.circle is not None:
             return (1.0 if self.circle.turn == "left" else -1.0) / self.circle.radius
         assert self.curvature is not None
@@ -697,7 +729,10 @@ class DrivePhase(_Strict):
         return pts[-1][1]
 
     def curvatures(self) -> list[float]:
-        """Every curvature the path takes at its corners (its extremes lie among them)."""
+        """Every curvature the path takes at its corners (its extremes lie among them); none
+        known for waypoints (pursuit keeps the curvature within what the chain follows)."""
+        if self.path is not None:
+            return []
         return [self.curvature_at(0.0)] if self.circle is not None else [
             k for _, k in self.curvature or []]
 

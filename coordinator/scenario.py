@@ -160,6 +160,14 @@ def overlapping_goal(goals: Mapping[str, np.ndarray], standing: Mapping[str, np.
     return None
 
 
+def what(spec: DrivePhase) -> str:
+    """What a drive drives, in words."""
+    if spec.path is not None:
+        return f"{len(spec.path)} waypoints" + (f" (at most {spec.length:g} m)"
+                                                 if spec.length is not None else "")
+    return f"{spec.length:g} m"
+
+
 class DriveWatch:
     """A driving chain (``order``, head first) seen on the truth, step by step: the couplers'
     gaps, the axles' lateral velocities (from successive states, at the mean heading), the
@@ -360,7 +368,7 @@ class Scenario:
                     self.record.drive = rec
                     ok = rec.max_gap <= spec.max_gap
                     return actions + self._end(t, ok, (
-                        f"drove {spec.length:g} m: couplers at most {rec.max_gap * 1000:.3f} mm "
+                        f"drove {what(spec)}: couplers at most {rec.max_gap * 1000:.3f} mm "
                         f"apart ({rec.start_gap * 1000:.3f} mm as docked; limit "
                         f"{spec.max_gap * 1000:g}), last rear axle "
                         f"{rec.off_tracking * 1000:.1f} mm off the head's path"))
@@ -432,7 +440,7 @@ class Scenario:
                 actions.append(Action("assign", module=m, task="drive", leader=lead,
                                       rank=b.rank[m], drive=self.index))
             actions.append(Action("event", event="drive",
-                                  text=f"{' <- '.join(b.order)} drives {spec.length:g} m at "
+                                  text=f"{' <- '.join(b.order)} drives {what(spec)} at "
                                        f"{spec.speed:g} m/s",
                                   data={"order": b.order, "length": spec.length}))
         elif isinstance(spec, DispersePhase):

@@ -52,7 +52,13 @@ import numpy as np
 
 from artpark_core.arrival import Arrival
 from artpark_core.avoidance import Avoider
-from artpark_core.chain_model import follower_motion, head_command, joint_rate_for, rear_motion
+from artpark_core.chain_model import (
+    follower_motion,
+    head_command,
+    joint_rate_for,
+    max_curvature,
+    rear_motion,
+)
 from artpark_core.controllers import Controller, make_controller
 from artpark_core.detour import Stillness, choose_via, detour_line, passed, virtual_target
 from artpark_core.estimation import Estimator, make_estimator
@@ -63,6 +69,7 @@ from artpark_core.kinematics import (
     rear_frame,
     state_in_frame,
 )
+from artpark_core.planning.pursuit import pursue
 from artpark_core.robot import RobotParams
 from artpark_protocol.checks import CONTRADICTORY, SELF_REFERENCE, UNKNOWN_ID
 from artpark_protocol.config import DrivePhase, SwarmConfig
@@ -87,6 +94,10 @@ def coupling_ahead(q: np.ndarray, leader_q: np.ndarray, leader: RobotParams) -> 
 DETOUR_TIME = 15.0
 """[s] a detour not past its blocker by then (driving, after the back-off) is given up: the
 task resumes."""
+
+
+DRIVE_END = 1e-3
+"""[m] the head's drive is over with this little of its path left."""
 
 
 def backout_steps(distance: float, speed: float, period: float) -> int:
@@ -147,6 +158,10 @@ class RobotSide:
         """the drive under way (task ``drive``)"""
         self.driven = 0.0
         """[m] the head: how far it has driven on the drive's path"""
+        self.kappa = 0.0
+        """[1/m] the head: the curvature it steered last step"""
+        self.drive_kmax = math.inf
+        """[1/m] the sharpest curvature the chain can follow (pursuit holds within it)"""
         self.drive_steps = 0
         """steps driven since the drive task came (0: the first is next — the whole chain sets
         off in it, so a follower waits for its leader's motion then)"""
@@ -243,7 +258,10 @@ class RobotSide:
         elif a.task == "drive" and a.drive is not None:
             spec = self.config.phases()[a.drive].spec
             assert isinstance(spec, DrivePhase)  # (checks: a drive phase of the run)
-            self.drive, self.driven, self.drive_steps = spec, 0.0, 0
+            self.drive, self.driven, self.drive_steps, self.kappa = spec, 0.0, 0, 0.0
+            robots = [self.config.robot_for(m) for m in self.config.module_ids]
+            limits = [r.limits.phi_max for r in robots if r.limits.phi_max is not None]
+            self.drive_kmax = max_curvature(min(limits), robots) if limits else math.inf
             if a.leader is None:
                 self.phase = "driving"
         elif a.task == "hold":
@@ -309,15 +327,9 @@ class RobotSide:
         axle's motion this step is :attr:`rear`, for its follower."""
         assert self.drive is not None
         self.drive_steps += 1
-        p, phi, dt = self.params, readings.phi, self.period
+        p, phi = self.params, readings.phi
         if self.docked_to is None:  # the head
-            left = self.drive.length - self.driven
-            if left <= 1e-12:
-                self.phase, u = "holding", np.zeros(2)
-            else:
-                v = min(self.drive.speed, left / dt)
-                u = np.array(head_command(v, self.drive.curvature_at(self.driven), phi, p))
-                self.driven += v * dt
+            u = self._head_command(readings)
         elif readings.leader_rear is not None and readings.coupler_angle is not None:
             v_r, pr = readings.leader_rear
             v, psidot = follower_motion(v_r, pr, readings.coupler_angle,
@@ -332,6 +344,31 @@ class RobotSide:
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
         return u, view
+
+    def _head_command(self, readings: Readings) -> np.ndarray:
+        """The head's (v, ω) on the drive's path: a circle or curvature profile on odometry, or
+        waypoints by pure pursuit (:mod:`artpark_core.planning.pursuit`) on its localisation,
+        the curvature held within what the chain can follow (:attr:`drive_kmax`); at the end
+        (the length driven, or the path's last waypoint reached) it stops: ``holding``."""
+        assert self.drive is not None
+        spec, p, phi, dt = self.drive, self.params, readings.phi, self.period
+        left = (spec.length - self.driven) if spec.length is not None else math.inf
+        kappa = 0.0
+        if spec.path is not None and readings.position is not None:
+            aim = pursue(readings.position, np.asarray(spec.path, dtype=float), spec.lookahead)
+            left = min(left, aim.left)
+            step = spec.curvature_rate * spec.speed * dt  # a smooth path: κ eased
+            kappa = max(self.kappa - step, min(self.kappa + step, aim.curvature))
+            kappa = max(-self.drive_kmax, min(self.drive_kmax, kappa))
+        elif spec.path is None:
+            kappa = spec.curvature_at(self.driven)
+        if left <= DRIVE_END:
+            self.phase = "holding"
+            return np.zeros(2)
+        v = min(spec.speed, left / dt)
+        self.driven += v * dt
+        self.kappa = kappa
+        return np.array(head_command(v, kappa, phi, p))
 
     def _back_out(self, view: RobotView) -> tuple[np.ndarray, RobotView]:
         """Undocking: straight back (ω = 0) at the back-out speed for the steps it takes, on

@@ -131,6 +131,8 @@ def scenario_points(config: SwarmConfig) -> list[tuple[float, float]]:
         if isinstance(spec, AssemblePhase):
             head = spec.head if spec.head != "auto" else (
                 spec.order[0] if spec.order != "auto" else None)
+        elif isinstance(spec, DrivePhase) and spec.path is not None:
+            out += [(float(x), float(y)) for x, y in spec.path]
         elif isinstance(spec, DrivePhase) and head is not None:
             out += drive_path(config.module(head).q0(), spec)
         if isinstance(spec, DispersePhase) and spec.region is not None:
@@ -153,7 +155,7 @@ def drive_path(q_head: Sequence[float], spec: DrivePhase, ds: float = 0.05
     integrated every ``ds`` metres."""
     x, y, psi = float(q_head[0]), float(q_head[1]), float(q_head[2])
     out = [(x, y)]
-    for k in range(int(math.ceil(spec.length / ds))):
+    for k in range(int(math.ceil((spec.length or 0.0) / ds))):
         psi += spec.curvature_at(k * ds) * ds
         x, y = x + ds * math.cos(psi), y + ds * math.sin(psi)
         out.append((x, y))

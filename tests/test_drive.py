@@ -61,7 +61,10 @@ def error(tmp_path: Path, cfg: dict[str, Any]) -> str:
      "0.01 m/s of lateral slip"),
     ({"length": 2, "speed": -0.1, "circle": {"radius": 1}}, {}, "drive.speed: Input should be "
                                                                  "greater than 0"),
-    ({"length": 2}, {}, "give either circle or curvature"),
+    ({"length": 2}, {}, "give one of circle, curvature or path"),
+    ({"path": [[0, 0], [1, 0], [1, 1]]}, {"robot": {"coupling": "rigid"}},
+     "scenario.0.drive.path: a chain of rigid docks cannot turn"),
+    ({"circle": {"radius": 1}}, {}, "drive.length: needed with circle or curvature"),
     ({"length": 2, "curvature": [[1, 0], [0, 1]]}, {}, "the arc lengths s must not decrease"),
     ({"length": 2, "circle": {"radius": 1}}, {"scenario": [{"split": {"at": ["m4"]}}, {
         "drive": {"length": 2, "circle": {"radius": 1}}}]},
@@ -224,3 +227,47 @@ def test_the_shipped_drive_assembles_then_drives_with_the_couplers_together(
     assert math.dist(head[:2], start[:2]) > 2.0  # it went somewhere
     entities, _ = rrd_contents(Path(summary["recording"]))
     assert f"/plots/{order[1]}/coupler_angle" in entities
+
+
+# ---------------------------------------------------------------------------------------------
+# waypoints: pure pursuit
+
+
+def test_pure_pursuit_steers_onto_the_path():
+    from artpark_core.planning.pursuit import pursue
+
+    line = np.array([[0.0, 0.0], [5.0, 0.0]])
+    on = pursue(np.array([1.0, 0.0, 0.0]), line, 0.3)
+    assert on.curvature == pytest.approx(0.0) and on.s == pytest.approx(1.0)
+    assert on.left == pytest.approx(4.0)
+    right_of = pursue(np.array([1.0, -0.1, 0.0]), line, 0.3)  # below the line: turn left
+    assert right_of.curvature > 0 and pursue(np.array([1.0, 0.1, 0.0]), line, 0.3).curvature < 0
+    r = 1.0  # on a circle of radius 1, tangent: κ ≈ 1/r
+    arc = np.array([[math.sin(a), 1 - math.cos(a)] for a in np.linspace(0, 3, 300)])
+    assert pursue(np.array([0.0, 0.0, 0.0]), arc, 0.2).curvature == pytest.approx(1 / r,
+                                                                                  rel=0.01)
+
+
+def test_the_head_pursues_waypoints_to_the_last_one_within_what_the_chain_follows():
+    from artpark_core.plant import Plant
+
+    waypoints = [[0, 0], [1, 0], [2, 1], [2, 2.5]]
+    c = SwarmConfig.model_validate(chain_config({"speed": 0.1, "path": waypoints}))
+    head = RobotSide(c, "m1")
+    head.assign(drive_assignment(c, "m1", None))
+    p = c.robot_for("m1")
+    plant = Plant(p, np.asarray(c.module("m1").q0()))
+    kappas = []
+    for _ in range(2000):
+        q = plant.q
+        u, _ = head.step(Readings(phi=float(q[3]), position=q[:3].copy()))
+        if head.phase == "holding":
+            break
+        kappas.append(heading_rate(float(q[3]), u[0], u[1], p.l1, p.l2) / u[0])
+        plant.step(u, 0.01, 5)
+    assert head.phase == "holding"
+    assert math.dist(plant.q[:2], waypoints[-1]) < 0.05
+    kmax = cm.max_curvature(math.radians(45), [p] * 4)
+    assert max(abs(k) for k in kappas) <= kmax + 1e-9
+    assert max(abs(b - a) for a, b in zip(kappas, kappas[1:], strict=False)) <= (
+        4.0 * 0.1 * 0.05 + 1e-9)  # eased: curvature_rate x speed x period
