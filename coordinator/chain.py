@@ -280,7 +280,7 @@ class ChainBuilder:
             return False
         return math.dist(old[f][:2], self.staging[f][:2]) > STAGING_MOVED
 
-    def _where(self) -> dict[str, np.ndarray]:
+    def where(self) -> dict[str, np.ndarray]:
         """Every module's latest state q (4,) (its start before it sent one)."""
         return {m: np.asarray(self.last[m].q if m in self.last else self.config.module(m).q0(),
                               dtype=float) for m in self._ids}
@@ -319,7 +319,7 @@ class ChainBuilder:
         a = self.config.assembly
         staging = (a.staging.back, a.staging.side)
         robots = {m: self.config.robot_for(m) for m in self._ids}
-        return staging, robots, self._where(), sorted(self.lost)
+        return staging, robots, self.where(), sorted(self.lost)
 
     def _plan_anew(self, alive: list[str]) -> list[str] | None:
         """The least-travel chain of the modules ``alive``, every one tried as the head (it
@@ -584,7 +584,7 @@ class ChainBuilder:
         if not idle or f not in self.slots:
             return []
         robots = {m: self.config.robot_for(m) for m in idle}
-        where = self._where()
+        where = self.where()
         start = self.staging[f] if f in self.staged else where[f][:3]  # docking from there
         way = in_the_way(np.asarray(self.slots[f]), np.asarray(start),
                          self.config.robot_for(f), where, robots, idle,

@@ -19,6 +19,9 @@ phase ends the run. Without ``scenario:`` a run is one ``assemble`` phase.
   whose body would overlap another's goal or a module that stays where it is fails the phase at
   once; ok when every one waits at its goal.
 - ``hold``: ok after its time.
+- ``drive``: the assembled chain drives as one robot (:mod:`artpark_core.chain_model`): every
+  module is sent ``drive``; ok once the head has driven its path and every module stands again,
+  with every pair of couplers within ``max_gap`` throughout (:class:`DriveWatch`, on the truth).
 
 Every step, whatever the phase, the bodies are checked for contact
 (:meth:`ChainBuilder.check_contacts`).
@@ -50,6 +53,8 @@ from coordinator.assembly import least_travel, plan_chain, plan_rest
 from coordinator.chain import Action, ChainBuilder
 
 ASSEMBLY_KINDS = ("assemble", "reassemble")
+DISPERSE_STREAM = 11
+"""A disperse region without a seed draws from [sim.seed, this, the phase's index]."""
 
 
 class PhaseFailed(Exception):
@@ -230,16 +235,13 @@ class DriveWatch:
 class Scenario:
     """The phases of ``config`` over one run."""
 
-    def __init__(self, config: SwarmConfig, rng: np.random.Generator | None = None, *,
-                 builder: ChainBuilder | None = None, ledger: Sequence[PhaseRecord] = ()
-                 ) -> None:
+    def __init__(self, config: SwarmConfig, *, builder: ChainBuilder | None = None,
+                 ledger: Sequence[PhaseRecord] = ()) -> None:
         """``builder`` and ``ledger`` (the phases begun, from the chain message): a run taken
         over by a restarted coordinator — the phases over stay over, and the one under way,
         an assembly, goes on with ``builder``'s plan; any other begins anew."""
         self.config = config
         self.phases: list[PhaseSpec] = config.phases()
-        self.rng = rng if rng is not None else np.random.default_rng([config.sim.seed, 11])
-        """draws the disperse phases' goals"""
         self.index = 0
         """the phase under way (len(phases): all done)"""
         self.record: PhaseRecord | None = None
@@ -280,7 +282,7 @@ class Scenario:
 
     def _plan(self, spec: AssemblePhase, alive: Sequence[str], links: Sequence[tuple[str, str]],
               b: ChainBuilder | None) -> list[str]:
-        where = b._where() if b is not None else {  # noqa: SLF001 - the builder's own view
+        where = b.where() if b is not None else {
             m: np.asarray(self.config.module(m).q0()) for m in self.config.module_ids}
         st = self.config.assembly.staging
         robots = {m: self.config.robot_for(m) for m in self.config.module_ids}
@@ -451,8 +453,11 @@ class Scenario:
             for m in movers:
                 if m in linked:
                     raise PhaseFailed(f"{m} is in a chain: split it first")
-            where = b._where()  # noqa: SLF001 - the builder's own view
-            self.goals = disperse_goals(spec, movers, where, self.config.robot, self.rng)
+            where = b.where()
+            seed = spec.region.seed if spec.region is not None else None
+            rng = np.random.default_rng([self.config.sim.seed, DISPERSE_STREAM, self.index]
+                                        if seed is None else seed)
+            self.goals = disperse_goals(spec, movers, where, self.config.robot, rng)
             robots = {m: self.config.robot_for(m) for m in self.config.module_ids}
             standing = {m: where[m] for m in self.config.module_ids if m not in self.goals}
             why = overlapping_goal(self.goals, standing, robots)

@@ -345,3 +345,24 @@ def test_a_run_taken_over_goes_on_with_its_assembly_phase_and_keeps_the_phases_o
     sc = Scenario(c, builder=builder, ledger=[over[0], PhaseRecord(index=1, kind="disperse",
                                                                    start=8.05)])
     assert sc.kind == "disperse" and sc.record is None and sc.records() == [over[0]]
+
+
+def disperse_poses(seed: int, region_seed: int | None) -> list[list[float]]:
+    """The goals a disperse phase sends, after a split of m1 <- m2 <- m3."""
+    c = SwarmConfig.model_validate(base(
+        start={"chain": ["m1", "m2", "m3"]}, sim={"seed": seed},
+        scenario=[{"split": {}}, {"disperse": {"region": {"area": [6, 6],
+                                                          "seed": region_seed}}}]))
+    sc = Scenario(c)
+    sc.step(0, 0.0, {m: state(c, m, 0, "docked" if m != "m1" else "idle",
+                              {"m2": "m1", "m3": "m2"}.get(m)) for m in c.module_ids})
+    sc.step(1, 0.05, {m: state(c, m, 1, "idle") for m in c.module_ids})
+    assert sc.kind == "disperse"
+    acts = sc.step(2, 0.1, {m: state(c, m, 2, "idle") for m in c.module_ids})
+    return [a.pose for a in acts if a.kind == "assign"]
+
+
+def test_a_regions_seed_decides_its_goals_and_without_one_the_runs_seed_does():
+    assert disperse_poses(1, 5) == disperse_poses(2, 5) != disperse_poses(1, 6)
+    assert disperse_poses(1, None) == disperse_poses(1, None) != disperse_poses(2, None)
+    assert len(disperse_poses(1, None)) == 3
