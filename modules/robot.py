@@ -33,14 +33,21 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    leader's beacons throughout). The phase stays ``docking`` or ``staging``: the coordinator
    sees the same task.
 
+6. undocking (a split): the latch opens and it backs straight out, on odometry, as far as
+   the coordinator said, with the safety filter off (the way back is the chain's line);
+7. driving (the assembled chain drives as one robot, task ``drive``): the head along the
+   phase's path, each follower after its leader's rear axle as its leader's message of the same
+   step and the pin's encoder tell (:meth:`RobotSide._drive`); the latches stay closed.
+
 Idle, holding, waiting and docked modules command v = ω = 0 — but a waiting or idle module
 that a module of higher priority presses against makes way (a back-off; a waiting one then
 returns to its staging pose). A new ``dock`` task builds a fresh
 controller and estimator for the new leader's beacons. An assignment the module cannot follow is
 refused (:class:`~artpark_protocol.messages.Rejected`, nothing changes): a leader that is not a
 module of the run or is the module itself, and any task once docked — the coupler is latched —
-but ``undock`` from the leader it is docked to: the latch opens and the module stands, idle,
-free to take a new task (the coordinator splits a chain whose next slot a lost body blocks).
+but ``undock`` from the leader it is docked to (the latch opens; the module backs out, or
+stands, idle, free to take a new task: a split, or the coordinator splitting a chain whose
+next slot a lost body blocks) and ``drive`` after it.
 """
 
 from __future__ import annotations
@@ -319,8 +326,8 @@ class RobotSide:
 
     def _drive(self, readings: Readings, view: RobotView) -> tuple[np.ndarray, RobotView]:
         """The chain drives as one robot (:mod:`artpark_core.chain_model`). The head: its P
-        along the phase's path at its speed, on odometry (the arc length driven), until it has
-        driven the path's length — then ``holding``. A follower: its P where its leader's rear
+        along the phase's path (:meth:`_head_command`) until its end — then ``holding``. A
+        follower: its P where its leader's rear
         axle carries the pin (:func:`~artpark_core.chain_model.follower_motion`, from the
         leader's message and the pin's encoder), its joint as its rear axle's no-slip demands;
         ``driving`` while its leader moves, ``docked`` once it stands. Either way its own rear
