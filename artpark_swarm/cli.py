@@ -25,7 +25,12 @@ class Interrupted(KeyboardInterrupt):
     raised crossed an import, even one that was caught later."""
 
 
+_SIGINT_SEEN: list[bool] = []
+"""Non-empty once Ctrl-C came (a list: set from the handler without ``global``)."""
+
+
 def _on_sigint(_signum: int, _frame: object) -> None:
+    _SIGINT_SEEN.append(True)
     raise Interrupted
 
 
@@ -100,6 +105,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _main(argv)
     except KeyboardInterrupt:
         return _interrupted()
+    except ImportError:
+        # Ctrl-C inside an extension module's own import (numpy's C core importing datetime)
+        # comes out as that module's ImportError, the KeyboardInterrupt swallowed
+        if _SIGINT_SEEN:
+            return _interrupted()
+        raise
 
 
 def _main(argv: Sequence[str] | None) -> int:
