@@ -120,17 +120,28 @@ def world_bounds(config: SwarmConfig, margin: float = 0.4) -> tuple[list[float],
 
 
 def scenario_points(config: SwarmConfig) -> list[tuple[float, float]]:
-    """Points [m] a scenario's phases reach: the corners of each disperse region, each given
+    """Points [m] a scenario's phases reach: the corners of each disperse region (grown by the
+    chain's length and the staging offsets when a chain assembles there after it), each given
     goal, — splitting a chain the run starts with — where each module backs out to at most
     (its place in the chain times the clearance, straight back), and the path of a drive whose
     head is known (it stands where it started while the chain assembles)."""
     out: list[tuple[float, float]] = []
     head = config.start.chain[0] if config.start is not None else None
+    region: tuple[tuple[float, float], tuple[float, float]] | None = None
+    r = config.robot
+    reach = ((len(config.modules) - 1) * (r.l1 + r.l2 + r.front_coupler + r.rear_coupler)
+             + config.assembly.staging.back + config.assembly.staging.side)
     for phase in config.scenario or []:
         spec = phase.spec
         if isinstance(spec, AssemblePhase):
             head = spec.head if spec.head != "auto" else (
                 spec.order[0] if spec.order != "auto" else None)
+            if region is not None:  # a chain grows from somewhere in it, any way
+                (cx, cy), (w, h) = region
+                out += [(cx + sx * (w / 2 + reach), cy + sy * (h / 2 + reach))
+                        for sx in (-1, 1) for sy in (-1, 1)]
+        if isinstance(spec, DispersePhase) and spec.region is not None:
+            region = (spec.region.centre, spec.region.area)
         elif isinstance(spec, DrivePhase) and spec.path is not None:
             out += [(float(x), float(y)) for x, y in spec.path]
         elif isinstance(spec, DrivePhase) and head is not None:
