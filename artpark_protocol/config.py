@@ -22,10 +22,11 @@ import re
 import stat
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -308,6 +309,19 @@ MAX_SCATTER_AREA = 1000.0
 """[m] the longest side of a scatter's area (a swarm of at most 64 modules on a floor)."""
 
 
+def _check_area(area: tuple[float, float]) -> tuple[float, float]:
+    for side in area:
+        if not 0 < side <= MAX_SCATTER_AREA:
+            raise ValueError(f"each side must be > 0 and at most {MAX_SCATTER_AREA:g} m, "
+                             f"got {side:g}")
+    return area
+
+
+Area = Annotated[tuple[float, float], AfterValidator(_check_area)]
+"""[width, height] [m] of a rectangle on the floor: each side > 0 and at most
+:data:`MAX_SCATTER_AREA`."""
+
+
 class ScatterSettings(_Strict):
     """Random start poses instead of a module list (:mod:`artpark_core.scatter`): ``n`` modules
     m1..mN with their P points uniform in ``area`` (centred at the origin), headings uniform,
@@ -315,7 +329,7 @@ class ScatterSettings(_Strict):
     ``seed``. Expanded into the module list when the config loads."""
 
     n: int = Field(ge=2, le=MAX_MODULES, description=f"number of modules, 2 to {MAX_MODULES}")
-    area: tuple[float, float] = Field(
+    area: Area = Field(
         description="[width, height] of the rectangle (centred at the origin) the P points are "
                     f"drawn in [m], each > 0 and at most {MAX_SCATTER_AREA:g}")
     min_separation: float = Field(
@@ -324,15 +338,6 @@ class ScatterSettings(_Strict):
                                "default robot) so that no two modules touch at the start")
     seed: int = Field(0, ge=0, description="seed of the scatter's random generator (sim.seed "
                                            "seeds the noise of the run)")
-
-    @field_validator("area")
-    @classmethod
-    def _area(cls, area: tuple[float, float]) -> tuple[float, float]:
-        for side in area:
-            if not 0 < side <= MAX_SCATTER_AREA:
-                raise ValueError(f"each side must be > 0 and at most {MAX_SCATTER_AREA:g} m, "
-                                 f"got {side:g}")
-        return area
 
     def module_specs(self, robot: RobotParams) -> list[dict[str, Any]]:
         """The modules m1..mN as module-list entries; ScatterError when they cannot be placed."""
@@ -360,10 +365,7 @@ def expand_scatter(modules: Any, robot: Any) -> list[dict[str, Any]]:
         spec = ModulesScatter.model_validate(modules)
     except ValidationError as exc:
         raise ValueError(f"modules.{first_error(exc)}") from None
-    try:
-        params = ROBOT_ADAPTER.validate_python(robot if robot is not None else {})
-    except ValidationError as exc:
-        raise ValueError(f"robot.{first_error(exc)}") from None
+    params = robot_section(robot)
     try:
         return spec.scatter.module_specs(params)
     except ScatterError as exc:
@@ -377,11 +379,16 @@ def expand_start(start: Any, robot: Any) -> list[dict[str, Any]]:
         spec = StartSettings.model_validate(start)
     except ValidationError as exc:
         raise ValueError(f"start.{first_error(exc)}") from None
+    return spec.module_specs(robot_section(robot))
+
+
+def robot_section(robot: Any) -> RobotParams:
+    """The robot defaults of a config's raw ``robot`` section (None: the defaults); ValueError
+    ``robot.FIELD: ...`` naming what is wrong."""
     try:
-        params = ROBOT_ADAPTER.validate_python(robot if robot is not None else {})
+        return ROBOT_ADAPTER.validate_python(robot if robot is not None else {})
     except ValidationError as exc:
         raise ValueError(f"robot.{first_error(exc)}") from None
-    return spec.module_specs(params)
 
 
 def _laid_by(modules: Any, start: Any) -> bool:
@@ -414,19 +421,8 @@ def check_scenario(config: SwarmConfig) -> None:
 
         spec = phase.spec
         if isinstance(spec, AssemblePhase):
-            if spec.head != "auto":
-                known(spec.head, "head")
+            check_order(where, spec.head, spec.order, ids)
             if spec.order != "auto":
-                for i, mid in enumerate(spec.order):
-                    known(mid, f"order.{i}")
-                    if mid in spec.order[:i]:
-                        raise ValueError(f"{where}.order.{i}: {mid!r} listed twice")
-                missing = [m for m in ids if m not in spec.order]
-                if missing:
-                    raise ValueError(f"{where}.order: missing {', '.join(missing)}")
-                if spec.head != "auto" and spec.order[0] != spec.head:
-                    raise ValueError(f"{where}.order.0: {spec.order[0]!r} is not the head "
-                                     f"{spec.head!r}")
                 pairs = set(zip(spec.order[1:], spec.order, strict=False))
                 for f, lead in sorted(links or ()):
                     if (f, lead) not in pairs:
@@ -483,6 +479,25 @@ def check_scenario(config: SwarmConfig) -> None:
                 except ScatterError as exc:
                     field = "area" if exc.field == "n" else exc.field
                     raise ValueError(f"{where}.region.{field}: {exc.message}") from None
+
+
+def check_order(where: str, head: str, order: list[str] | str, ids: list[str]) -> None:
+    """ValueError ``WHERE.head|order.J: ...`` unless ``head`` (an id or auto) and ``order``
+    (every id once, head first, or auto) name the modules ``ids``."""
+    if head != "auto" and head not in ids:
+        raise ValueError(f"{where}.head: unknown module {head!r}")
+    if order == "auto":
+        return
+    for j, mid in enumerate(order):
+        if mid not in ids:
+            raise ValueError(f"{where}.order.{j}: unknown module {mid!r}")
+        if mid in order[:j]:
+            raise ValueError(f"{where}.order.{j}: {mid!r} listed twice")
+    missing = [mid for mid in ids if mid not in order]
+    if missing:
+        raise ValueError(f"{where}.order: missing {', '.join(missing)}")
+    if head != "auto" and order[0] != head:
+        raise ValueError(f"{where}.order.0: {order[0]!r} is not the head {head!r}")
 
 
 def split_links(links: set[tuple[str, str]], at: list[str]) -> set[tuple[str, str]]:
@@ -602,20 +617,11 @@ class DisperseRegion(_Strict):
     ``centre``, ``min_separation`` apart, from ``seed`` (None: from sim.seed and the phase's
     place); each module takes one by least total travel."""
 
-    area: tuple[float, float] = Field(description="[width, height] [m]")
+    area: Area = Field(description="[width, height] [m]")
     centre: tuple[float, float] = Field((0.0, 0.0), description="[x, y] of its centre [m]")
     min_separation: float = Field(1.2, gt=0, le=100,
                                   description="least distance between two goals' P [m]")
     seed: int | None = Field(None, ge=0, description="seed of the draw")
-
-    @field_validator("area")
-    @classmethod
-    def _area(cls, area: tuple[float, float]) -> tuple[float, float]:
-        for side in area:
-            if not 0 < side <= MAX_SCATTER_AREA:
-                raise ValueError(f"each side must be > 0 and at most {MAX_SCATTER_AREA:g} m, "
-                                 f"got {side:g}")
-        return area
 
     @field_validator("centre")
     @classmethod
@@ -877,19 +883,7 @@ class SwarmConfig(_Strict):
                                  "singularity l2 + l1*cos(phi) = 0 of eq. 3")
         self._robots = robots
         a = self.assembly
-        if a.head != "auto" and a.head not in ids:
-            raise ValueError(f"assembly.head: unknown module {a.head!r}")
-        if a.order != "auto":
-            for j, mid in enumerate(a.order):
-                if mid not in ids:
-                    raise ValueError(f"assembly.order.{j}: unknown module {mid!r}")
-                if mid in a.order[:j]:
-                    raise ValueError(f"assembly.order.{j}: {mid!r} listed twice")
-            missing = [mid for mid in ids if mid not in a.order]
-            if missing:
-                raise ValueError(f"assembly.order: missing {', '.join(missing)}")
-            if a.head != "auto" and a.order[0] != a.head:
-                raise ValueError(f"assembly.order.0: {a.order[0]!r} is not the head {a.head!r}")
+        check_order("assembly", a.head, a.order, ids)
         self._check_registries()
         if self.scenario is not None:
             check_scenario(self)

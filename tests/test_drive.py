@@ -13,7 +13,13 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from test_swarm import finish, free_port, rrd_contents, swarm_run  # noqa: F401
+from test_swarm import (  # noqa: F401
+    finish,
+    free_port,
+    rrd_contents,
+    shipped_config,
+    swarm_run,
+)
 
 from artpark_core import chain_model as cm
 from artpark_core.kinematics import front_coupler, heading_rate, rear_coupler
@@ -190,11 +196,7 @@ def test_the_shipped_drive_assembles_then_drives_with_the_couplers_together(
         tmp_path, swarm_run):  # noqa: F811
     import pyarrow.parquet as pq
 
-    cfg = yaml.safe_load((ROOT / "configs" / "drive.yaml").read_text())
-    cfg["swarm"] = f"t{uuid.uuid4().hex[:10]}"
-    cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
-    path = tmp_path / "drive.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path, _ = shipped_config(tmp_path, "drive.yaml")
     code, summary, err = finish(swarm_run(path, tmp_path / "run"))
     assert code == 0, err
     assert summary["ok"] and summary["assembled"] and summary["clean"]

@@ -14,7 +14,14 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from test_swarm import finish, free_port, rrd_contents, rrd_verify, swarm_run  # noqa: F401
+from test_swarm import (  # noqa: F401
+    finish,
+    free_port,
+    rrd_contents,
+    rrd_verify,
+    shipped_config,
+    swarm_run,
+)
 
 from artpark_core.contact import contacts
 from artpark_core.kinematics import front_coupler, rear_coupler
@@ -266,11 +273,7 @@ def couplers_meet(summary: dict[str, Any], tol: float) -> None:
 def test_the_shipped_reconfiguration_completes_every_phase_clean(tmp_path, swarm_run):  # noqa: F811
     import pyarrow.parquet as pq
 
-    cfg = yaml.safe_load((ROOT / "configs" / "reconfigure.yaml").read_text())
-    cfg["swarm"] = f"t{uuid.uuid4().hex[:10]}"
-    cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
-    path = tmp_path / "reconfigure.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path, _ = shipped_config(tmp_path, "reconfigure.yaml")
     code, summary, err = finish(swarm_run(path, tmp_path / "run"))
     assert code == 0, err
     assert summary["ok"] and summary["assembled"] and summary["clean"]

@@ -227,14 +227,21 @@ def test_3mod_assembles_deterministically_with_a_full_recording(tmp_path, swarm_
         assert not pid_alive(pid)
 
 
+def shipped_config(tmp_path: Path, name: str) -> tuple[Path, dict[str, Any]]:
+    """A shipped config as users run it, only its swarm name and hub port made unique: its path
+    in ``tmp_path`` and its contents."""
+    cfg = yaml.safe_load((ROOT / "configs" / name).read_text())
+    cfg["swarm"] = f"t{uuid.uuid4().hex[:10]}"
+    cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(cfg))
+    return path, cfg
+
+
 @pytest.mark.parametrize("shipped", ["3mod.yaml", "5mod.yaml"])
 def test_shipped_configs_assemble_their_chains(tmp_path, swarm_run, shipped):
     """The shipped configs as users run them (only the swarm name and port made unique)."""
-    cfg = yaml.safe_load((ROOT / "configs" / shipped).read_text())
-    cfg["swarm"] = f"t{uuid.uuid4().hex[:10]}"
-    cfg["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
-    path = tmp_path / shipped
-    path.write_text(yaml.safe_dump(cfg))
+    path, cfg = shipped_config(tmp_path, shipped)
     code, summary, err = finish(swarm_run(path, tmp_path / "run"))
     assert code == 0, err
     assert summary["assembled"] and sorted(summary["chain"]) == sorted(
