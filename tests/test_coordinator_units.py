@@ -192,8 +192,9 @@ def test_the_default_staging_pose_is_where_the_docking_controller_comes_straight
 
 def test_each_link_lays_the_slots_behind_it_from_where_its_tail_stands():
     """m2 docks 0.8° off the straight line (within tolerance): m3's slot becomes m2's true
-    docking target; m4, still on its way, is sent to its moved staging pose, m3, waiting, is
-    not (it is sent to dock)."""
+    docking target, and the staging poses behind move with the bend; m4, on its way, keeps the
+    pose it was sent to (sent anew it turned about: DESIGN §5) — the moved one is what a
+    re-staging sends it to —, m3, waiting, is sent to dock."""
     c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 1},
                 {"id": "m3", "x": -2, "y": -1}, {"id": "m4", "x": -3, "y": 0}],
                assembly={"strategy": "parallel", "staging": {"reached": 0.005}})
@@ -211,9 +212,7 @@ def test_each_link_lays_the_slots_behind_it_from_where_its_tail_stands():
     assert np.allclose(b.slots["m3"], docking_target(bent, c.robot, c.robot))
     assert not np.allclose(b.slots["m3"], predicted["m3"])
     assert np.allclose(b.slots["m2"], predicted["m2"])  # the link made keeps its slot
-    assert assigns(out) == [("m4", "stage", "m3"), ("m3", "dock", "m2")]
-    pose = next(a.pose for a in out if a.kind == "assign" and a.module == "m4")
-    assert np.allclose(pose, b.staging["m4"])
+    assert assigns(out) == [("m3", "dock", "m2")]
     for m in ("m3", "m4"):  # each keeps its side of the line, moved by the bend alone
         assert 0.001 < np.hypot(*np.subtract(b.staging[m][:2], staged[m][:2])) < 0.05
 
