@@ -479,15 +479,6 @@ class ChainBuilder:
         takes a run over, once it has filled :attr:`last` and :attr:`confirmed`)."""
         self.staging = self._staging_poses()
 
-    def _reslot(self) -> list[Action]:
-        """A link was made: the slots behind it from where the new tail truly stands
-        (:meth:`_staging_poses`). A follower on its way to its staging pose keeps the pose it
-        was sent to: sent anew to one a few centimetres off, it turns about on its way in
-        (measured, 16 modules, the bench's scatter 2 of seed 7: 127.95 s with, 89.50 s
-        without), and from the old one it still comes in inside the docking controller's cone."""
-        self.lay_out()
-        return []
-
     # -------------------------------------------------------------------------------------
 
     def fault(self, module: str, sim_time: float, kind: str, text: str) -> list[Action]:
@@ -532,7 +523,12 @@ class ChainBuilder:
                 if f not in self.confirmed:
                     actions.extend(self._watch_approach(f, lead, t))
                 elif f in self.assembled_chain():
-                    actions.extend(self._reslot())
+                    # a link was made: the slots behind it from where the new tail truly
+                    # stands. A follower on its way keeps the pose it was sent to: sent anew to
+                    # one a few centimetres off, it turns about on its way in (16 modules, the
+                    # bench's scatter 2 of seed 7: 127.95 s with, 89.50 s without), and from
+                    # the old one it still comes in inside the docking controller's cone.
+                    self.lay_out()
         for f in self.order[1:]:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone:
