@@ -475,8 +475,9 @@ class ChainBuilder:
             group.discard(f)
 
     def lay_out(self) -> None:
-        """The slots and staging poses laid behind the chain as it stands (a coordinator that
-        takes a run over, once it has filled :attr:`last` and :attr:`confirmed`)."""
+        """The slots and staging poses laid behind the chain as it stands: at each new link,
+        when a new phase's plan takes over, and for a coordinator that takes a run over (once
+        it has filled :attr:`last` and :attr:`confirmed`)."""
         self.staging = self._staging_poses()
 
     # -------------------------------------------------------------------------------------
