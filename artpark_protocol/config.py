@@ -392,14 +392,12 @@ def robot_section(robot: Any) -> RobotParams:
 
 
 def _laid_by(modules: Any, start: Any) -> bool:
-    """Whether ``modules`` is what ``start`` lays (a config dumped and read back)."""
-    try:
-        return bool(modules == expand_start(start, None)) or (
-            isinstance(modules, list) and [m.get("id") for m in modules if isinstance(m, dict)]
-            == list(start.get("chain", [])) and all(
-                isinstance(m, dict) and set(m) >= {"x", "y"} for m in modules))
-    except (ValueError, AttributeError):
+    """Whether ``modules`` names the modules ``start`` lays, in its order (a config dumped and
+    read back: the list is laid again from ``start`` all the same)."""
+    if not isinstance(modules, list) or not isinstance(start, dict):
         return False
+    return [m.get("id") if isinstance(m, dict) else None for m in modules] == list(
+        start.get("chain") or [])
 
 
 def check_scenario(config: SwarmConfig) -> None:
