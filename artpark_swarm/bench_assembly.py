@@ -15,7 +15,11 @@ Per size and strategy: assembled rate, clean rate (the summary's ``clean``), col
 total over the trials), the assembly's simulated time (median and p95 over the assembled
 runs), the wall time of the whole ``up`` (median), the real-time factor (sim time / wall time,
 median) and, per size, the speed-up of parallel over sequential: the median over the scatters
-both assembled of sequential sim time / parallel sim time.
+both assembled of sequential sim time / parallel sim time. Where the time goes (medians, from
+each summary's ``cpu``): the stepping's real-time factor (sim time / the coordinator's wall time
+from the first step to the last: start-up and shut-down left out), the CPU every process used
+per step while stepping [ms] — of the modules, the coordinator, the recorder and the
+launcher — and the CPU all of them used to start up [s].
 """
 
 from __future__ import annotations
@@ -169,6 +173,12 @@ class Trial:
     sim_time: float
     wall_time: float
     exit_code: int
+    stepping_wall: float | None = None
+    """[s] the coordinator's wall time from the first step to the last"""
+    cpu_ms_per_step: dict[str, float] | None = None
+    """[ms] CPU per step while stepping, by role (modules, coordinator, recorder, launcher)"""
+    start_up_cpu: float | None = None
+    """[s] the CPU all processes used to start up"""
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -205,10 +215,17 @@ def run_trial(n: int, k: int, scatter_seed: int, strategy: str, tmp: Path,
         raise UserError(f"a run of {n} modules ({strategy}, scatter seed {scatter_seed}) "
                         f"failed with exit code {code}: {last[-1] if last else 'no output'}")
     s = json.loads(summary_path.read_text())
+    cpu = s.get("cpu") or {}
+    steps = int(s["steps"])
     trial = Trial(n=n, k=k, strategy=strategy, scatter_seed=scatter_seed,
                   assembled=bool(s["assembled"]), clean=bool(s["clean"]),
                   collisions=len(s["collisions"]), sim_time=float(s["sim_time"]),
-                  wall_time=float(s["wall_time"]), exit_code=code)
+                  wall_time=float(s["wall_time"]), exit_code=code,
+                  stepping_wall=cpu.get("stepping_wall"),
+                  cpu_ms_per_step={role: 1000 * sec / steps
+                                   for role, sec in cpu["stepping"].items()}
+                  if cpu and steps else None,
+                  start_up_cpu=cpu.get("start_up_total"))
     _remove(folder)
     return trial
 
@@ -266,6 +283,32 @@ def summarize(trials: list[Trial], sizes: list[int], strategies: list[str]
     return out
 
 
+CPU_ROLES = ("modules", "coordinator", "recorder", "launcher")
+"""The roles whose CPU a run's summary counts (``cpu``)."""
+
+
+def where_the_time_goes(trials: list[Trial], sizes: list[int], strategies: list[str]
+                        ) -> dict[str, Any]:
+    """Per size and strategy (medians over the trials): the stepping's real-time factor
+    (``stepping_realtime_factor``), the CPU per step while stepping by role [ms]
+    (``cpu_ms_per_step``) and the CPU of the start-up [s] (``start_up_cpu``)."""
+    out: dict[str, Any] = {}
+    for n in sizes:
+        out[str(n)] = {}
+        for st in strategies:
+            ts = [t for t in trials if t.n == n and t.strategy == st]
+            out[str(n)][st] = {
+                "stepping_realtime_factor": _median(
+                    [t.sim_time / t.stepping_wall for t in ts if t.stepping_wall]),
+                "cpu_ms_per_step": {
+                    role: _median([t.cpu_ms_per_step[role] for t in ts if t.cpu_ms_per_step])
+                    for role in CPU_ROLES},
+                "start_up_cpu": _median([t.start_up_cpu for t in ts
+                                         if t.start_up_cpu is not None]),
+            }
+    return out
+
+
 def _fmt(x: float | None, spec: str = ".1f", suffix: str = "") -> str:
     return "—" if x is None else format(x, spec) + suffix
 
@@ -290,6 +333,26 @@ def table(result: dict[str, Any], title: str) -> Any:
                       _fmt(r["sim_time_p95"]), _fmt(r["wall_time_median"]),
                       _fmt(r["realtime_factor_median"], ".2f"),
                       _fmt(result["speedup"][n], ".2f", " x") if i == 0 else "")
+    return t
+
+
+def cpu_table(where: dict[str, Any], title: str) -> Any:
+    """:func:`where_the_time_goes` as a table."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(title=title)
+    for col in ("modules", "strategy", "stepping RTF", *(f"{r} [ms/step]" for r in CPU_ROLES),
+                "all [ms/step]", "start-up CPU [s]"):
+        t.add_column(escape(col), justify="left" if col == "strategy" else "right")
+    for n, per in where.items():
+        for i, (st, r) in enumerate(per.items()):
+            ms = r["cpu_ms_per_step"]
+            known = [v for v in ms.values() if v is not None]
+            t.add_row(n if i == 0 else "", st, _fmt(r["stepping_realtime_factor"], ".2f"),
+                      *(_fmt(ms.get(role), ".2f") for role in CPU_ROLES),
+                      _fmt(sum(known), ".2f") if len(known) == len(CPU_ROLES) else "—",
+                      _fmt(r["start_up_cpu"]))
     return t
 
 
@@ -363,14 +426,20 @@ def run(args: argparse.Namespace) -> int:
     title = (f"bench-assembly: sizes {','.join(map(str, sizes))}, {args.trials} trial(s), "
              f"seed {args.seed}, {wall:.0f} s")
     tab = table(result, title)
+    spent = where_the_time_goes(trials, sizes, strategies)
+    where = cpu_table(spent, "where the time goes (medians; CPU of every process, user + "
+                             "system, all threads)")
     Console(stderr=args.json, width=max(140, err.width)).print(tab)
+    Console(stderr=args.json, width=max(140, err.width)).print(where)
     if args.out is not None:
         with open(args.out / "table.txt", "w") as f:
             Console(file=f, width=160, no_color=True).print(tab)
+            Console(file=f, width=160, no_color=True).print(where)
         write_json(args.out / "summary.json", {
             **result, "seed": args.seed, "trials": args.trials, "strategies": strategies,
             "areas": {str(n): list(area_for(n)) for n in sizes},
             "min_separation": MIN_SEPARATION, "wall_seconds": round(wall, 1),
+            "where_the_time_goes": spent,
             "runs": [t.to_dict() for t in trials]})
         plot(result, trials, args.out / "assembly_time.png")
         err.print(f"wrote table.txt, summary.json, assembly_time.png to {args.out}", markup=False)

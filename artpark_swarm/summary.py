@@ -120,5 +120,17 @@ def print_summary(summary: dict[str, Any], reason: str) -> None:
                    f"({c['where'][0]:.3f}, {c['where'][1]:.3f}) at {c['sim_time']:.2f} s")
     out.append(f"  {summary['steps']} steps, sim {summary['sim_time']:.2f} s, wall "
                f"{summary['wall_time']:.2f} s ({reason}); recording {summary['recording']}")
+    cpu = summary.get("cpu")
+    if cpu and cpu.get("stepping_ms_per_step") is not None:
+        st, up = cpu["stepping"], cpu["start_up"]
+        wall = cpu.get("stepping_wall")
+        out.append(f"  CPU: start-up {cpu['start_up_total']:.1f} s (modules "
+                   f"{up['modules']:.1f} s); stepping {cpu['stepping_total']:.1f} s"
+                   + (f" in {wall:.1f} s of wall" if wall else "")
+                   + f", {cpu['stepping_ms_per_step']:.1f} ms a step: modules "
+                   f"{st['modules']:.1f} s, coordinator {st['coordinator']:.1f} s, recorder "
+                   f"{st['recorder']:.1f} s, launcher {st['launcher']:.1f} s"
+                   + (f" (not counted: {', '.join(cpu['unknown'])})" if cpu.get("unknown")
+                      else ""))
     for line in out:
         con.print(line, soft_wrap=True, highlight=False, markup=False)

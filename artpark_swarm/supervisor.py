@@ -59,20 +59,56 @@ class Child:
     """unix time it was started"""
     ended: float | None = None
     """unix time it was seen gone"""
+    cpu: float | None = None
+    """CPU seconds (user + system, all its threads) it used, once it ended (None: not reaped
+    here, or still running)"""
+    cpu_start: float | None = None
+    """CPU seconds it had used when the run got under way (its start-up; None: not taken)"""
 
     def record(self) -> dict[str, object]:
         """Its entry in ``run.json``'s ``processes``."""
         return {"role": self.role, "module": self.module, "name": self.name, "pid": self.pid,
                 "start": self.started, "end": self.ended,
                 "exit": None if self.ended is None else self.popen.returncode,
-                "log": str(self.log_path)}
+                "cpu": self.cpu, "log": str(self.log_path)}
 
     @property
     def pid(self) -> int:
         return self.popen.pid
 
     def alive(self) -> bool:
-        return self.popen.poll() is None
+        """Whether it still runs; one that ended is reaped here, with its resource usage (its
+        exit code goes to ``popen.returncode``, as :meth:`subprocess.Popen.poll` sets it)."""
+        if self.popen.returncode is not None:
+            return False
+        try:
+            pid, status, usage = os.wait4(self.popen.pid, os.WNOHANG)
+        except ChildProcessError:  # reaped elsewhere already
+            return self.popen.poll() is None
+        if pid == 0:
+            return True
+        self.popen.returncode = os.waitstatus_to_exitcode(status)
+        self.cpu = usage.ru_utime + usage.ru_stime
+        return False
+
+    def cpu_now(self) -> float | None:
+        """CPU seconds it has used so far (``/proc``; None once it has ended)."""
+        try:
+            stat = Path(f"/proc/{self.popen.pid}/stat").read_text()
+        except OSError:
+            return None
+        fields = stat[stat.rindex(")") + 2:].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` wall seconds for it to end (reaped by :meth:`alive`); whether it
+        has."""
+        deadline = time.monotonic() + timeout
+        while self.alive():
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
 
     def signal(self, sig: int) -> None:
         if self.alive():
@@ -247,10 +283,7 @@ def stop_children(children: list[Child], timeout: float = TERM_TIMEOUT) -> None:
         if ch.alive():
             ch.signal(signal.SIGKILL)
     for ch in children:
-        try:
-            ch.popen.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            pass
+        ch.wait(5.0)
 
 
 def failed(role: str, code: int | None) -> bool:

@@ -98,6 +98,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     sup: Supervisor | None = None
     run_info: dict[str, Any] = {}
     listener: list[Listener] = []
+    cpu_marks: dict[str, float] = {}
     secrets = make_secrets(config, run_dir)
     recording_id = str(uuid.uuid4())
 
@@ -128,7 +129,8 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
                           f"{secrets.folder}/ID.cred --connect {config.zenoh.listen[0]}",
                           markup=False)
             failed = watch(children[0], listener[0] if listener else None, progress, stop, err,
-                           children=children, sup=sup, run_info=run_info)
+                           children=children, sup=sup, run_info=run_info,
+                           cpu_marks=cpu_marks)
         finally:
             for li in listener:
                 li.close()
@@ -174,6 +176,10 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     summary = build_summary(config, result, {ch.module: ch.pid for ch in children if ch.module},
                             wall, str(recording))
     summary["recordings"] = [str(p) for p in recording_files(run_dir)]
+    summary["cpu"] = cpu_use(sup.instances if sup is not None else children,
+                             result.steps if result else 0,
+                             result.loop_wall_time if result else None,
+                             cpu_marks.get("launcher"))
     if sup is not None:
         summary["restarts"] = dict(sup.restarts)
     write_json(run_dir / "summary.json", summary)
@@ -255,13 +261,60 @@ def from_ledger(progress: Progress, reason: str, error: str) -> RunResult:
                      resumes=c.resumes)
 
 
+def own_cpu() -> float:
+    """CPU seconds (user + system, all threads) this launcher has used so far."""
+    import resource
+
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    return me.ru_utime + me.ru_stime
+
+
+def cpu_use(children: list[Child], steps: int, loop_wall_time: float | None,
+            launcher_start: float | None) -> dict[str, Any]:
+    """Where the run's CPU went (user + system seconds, all threads): ``start_up``, used by each
+    role until the run got under way, and ``stepping``, used after — the coordinator, the
+    recorder, the modules (every instance, restarts included: a restart's start-up counts as
+    stepping) and this launcher — with their totals and the stepping's ms per step (all
+    processes, and the modules'). ``unknown``: processes whose use is not known (not reaped
+    here); ``stepping_wall``: the coordinator's wall seconds from the first step to the last."""
+    roles = ("coordinator", "recorder", "modules", "launcher")
+    start = dict.fromkeys(roles, 0.0)
+    after = dict.fromkeys(roles, 0.0)
+    unknown = []
+    for ch in children:
+        role = "modules" if ch.role == "module" else ch.role
+        if ch.cpu is None:
+            unknown.append(ch.name)
+            continue
+        first = min(ch.cpu_start or 0.0, ch.cpu)
+        start[role] += first
+        after[role] += ch.cpu - first
+    now = own_cpu()
+    start["launcher"] = min(launcher_start or 0.0, now)
+    after["launcher"] = now - start["launcher"]
+
+    def per_step(seconds: float) -> float | None:
+        return round(1000 * seconds / steps, 3) if steps else None
+
+    return {"start_up": {k: round(v, 3) for k, v in start.items()},
+            "stepping": {k: round(v, 3) for k, v in after.items()},
+            "start_up_total": round(sum(start.values()), 3),
+            "stepping_total": round(sum(after.values()), 3),
+            "stepping_ms_per_step": per_step(sum(after.values())),
+            "modules_ms_per_step": per_step(after["modules"]),
+            "stepping_wall": loop_wall_time, "unknown": unknown}
+
+
 def watch(coord: Child, listener: Listener | None, progress: Progress, stop: StopFlag,
           err: Any, children: list[Child] | None = None, sup: Supervisor | None = None,
-          run_info: dict[str, Any] | None = None) -> Child | None:
+          run_info: dict[str, Any] | None = None,
+          cpu_marks: dict[str, float] | None = None) -> Child | None:
     """Follow the run until the coordinator exits (and is not restarted) or a signal comes, or
     one of ``children`` fails before the run is under way (that child is returned). With
     ``sup``, children that end while the run goes are restarted by its policy
-    (``run_info``'s processes kept up to date in ``run.json``)."""
+    (``run_info``'s processes kept up to date in ``run.json``). Once the run is under way,
+    each child's CPU so far is its start-up (:attr:`Child.cpu_start`), and ``cpu_marks``
+    gets the launcher's (``launcher``)."""
     live = None
     if err.is_terminal:
         from rich.live import Live
@@ -274,6 +327,10 @@ def watch(coord: Child, listener: Listener | None, progress: Progress, stop: Sto
         spec_of = respec(run_dir) if run_dir is not None else (lambda ch: ch.spec)
         while True:
             lines = listener.drain(progress) if listener is not None else []
+            if progress.started and cpu_marks is not None and "launcher" not in cpu_marks:
+                cpu_marks["launcher"] = own_cpu()
+                for ch in children or [coord]:
+                    ch.cpu_start = ch.cpu_now()
             if sup is not None:
                 for m in progress.take_stalled():
                     sup.kill(m)
@@ -340,7 +397,7 @@ def failed_before_start(children: list[Child], progress: Progress) -> Child | No
     if progress.started or progress.done is not None:
         return None
     for ch in children:
-        code = ch.popen.poll()
+        code = None if ch.alive() else ch.popen.returncode
         if code is None or code == 0:
             continue
         if ch.role == "coordinator":

@@ -9,7 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from artpark_swarm.bench_assembly import Trial, area_for, scatter_seeds, summarize
+from artpark_swarm.bench_assembly import (
+    CPU_ROLES,
+    Trial,
+    area_for,
+    scatter_seeds,
+    summarize,
+    where_the_time_goes,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -67,6 +74,19 @@ def test_statistics_and_the_speedup_pair_the_same_scatters():
     assert summarize(trials, [4], ["sequential"])["speedup"]["4"] is None
 
 
+def test_where_the_time_goes_takes_the_medians_of_the_runs_cpu():
+    trials = [trial(k, "parallel", 40.0) for k in range(3)]
+    for t, (wall, ms, up) in zip(trials, [(10.0, 8.0, 5.0), (20.0, 10.0, 7.0), (40.0, 30.0, 6.0)],
+                                 strict=True):
+        t.stepping_wall, t.start_up_cpu = wall, up
+        t.cpu_ms_per_step = dict.fromkeys(CPU_ROLES, ms)
+    trials.append(trial(3, "parallel", 40.0))  # an older run without the CPU counts
+    spent = where_the_time_goes(trials, [4], ["parallel"])["4"]["parallel"]
+    assert spent["stepping_realtime_factor"] == pytest.approx(2.0)  # 40 s in 10, 20, 40 s
+    assert spent["cpu_ms_per_step"] == dict.fromkeys(CPU_ROLES, 10.0)
+    assert spent["start_up_cpu"] == 6.0
+
+
 def test_scatters_depend_on_seed_and_size_only():
     assert scatter_seeds(1, 8, 3) == scatter_seeds(1, 8, 5)[:3]
     assert scatter_seeds(1, 8, 3) != scatter_seeds(2, 8, 3) != scatter_seeds(1, 16, 3)
@@ -96,3 +116,9 @@ def test_a_tiny_real_run_prints_the_json_and_writes_table_summary_and_png(tmp_pa
     assert "sequential" in (tmp_path / "table.txt").read_text()
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["sizes"] == out["sizes"] and len(summary["runs"]) == 2
+    # where the time goes: each strategy's stepping and start-up, every role counted
+    for st in ("parallel", "sequential"):
+        spent = summary["where_the_time_goes"]["3"][st]
+        assert spent["stepping_realtime_factor"] > 0 and spent["start_up_cpu"] > 0
+        assert all(spent["cpu_ms_per_step"][role] > 0 for role in CPU_ROLES)
+    assert "where the time goes" in (tmp_path / "table.txt").read_text()

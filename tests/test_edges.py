@@ -26,7 +26,7 @@ from test_swarm import cli, pid_alive, run_pids, swarm_run, wait_for, write_conf
 from artpark_protocol.config import load_config
 from artpark_swarm.progress import Progress
 from artpark_swarm.supervisor import Child
-from artpark_swarm.up import failed_before_start
+from artpark_swarm.up import cpu_use, failed_before_start
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -258,6 +258,51 @@ def test_a_member_that_cannot_join_fails_the_run_at_once(tmp_path, launched):
     assert processes_of(out) == []
     for pid in run_pids(out):
         assert not pid_alive(pid)
+
+
+def test_a_child_is_reaped_with_its_exit_code_and_the_cpu_it_used(tmp_path):
+    log = open(tmp_path / "c.log", "wb")  # noqa: SIM115 - closed below
+    burn = ("import sys, time\nwhile time.process_time() < 0.3:\n    pass\n"
+            "sys.exit(3)")
+    busy = Child("module", "m1", "m1", subprocess.Popen([sys.executable, "-c", burn],
+                                                      stdout=log, process_group=0),
+                 log, tmp_path / "c.log")
+    idle = Child("module", "m2", "m2", subprocess.Popen(
+        [sys.executable, "-c", "import time; time.sleep(60)"], stdout=log, process_group=0),
+        log, tmp_path / "c.log")
+    try:
+        assert busy.cpu_now() is not None  # while it runs: from /proc
+        assert busy.wait(30.0) and not busy.alive()
+        assert busy.popen.returncode == 3
+        assert busy.cpu is not None and 0.3 <= busy.cpu < 5.0
+        assert busy.cpu_now() is None  # gone
+        assert idle.alive() and idle.cpu is None
+        idle.signal(signal.SIGKILL)
+        assert idle.wait(30.0)
+        assert idle.popen.returncode == -signal.SIGKILL and idle.cpu is not None
+    finally:
+        for ch in (busy, idle):
+            if ch.alive():
+                os.killpg(ch.pid, signal.SIGKILL)
+                ch.wait(30.0)
+        log.close()
+
+
+def test_the_cpu_account_splits_start_up_from_stepping(tmp_path):
+    coord = exited_child(tmp_path, "coordinator", None, 0)
+    m1, m2 = exited_child(tmp_path, "module", "m1", 0), exited_child(tmp_path, "module", "m2", 0)
+    lost = exited_child(tmp_path, "recorder", None, 0)
+    coord.cpu, coord.cpu_start = 3.0, 1.0
+    m1.cpu, m1.cpu_start = 2.5, 0.5
+    m2.cpu, m2.cpu_start = 1.5, None  # a restart: all of it is stepping
+    cpu = cpu_use([coord, m1, m2, lost], steps=100, loop_wall_time=4.0, launcher_start=0.0)
+    assert cpu["unknown"] == ["recorder"]
+    assert cpu["start_up"]["coordinator"] == 1.0 and cpu["stepping"]["coordinator"] == 2.0
+    assert cpu["start_up"]["modules"] == 0.5 and cpu["stepping"]["modules"] == 3.5
+    assert cpu["modules_ms_per_step"] == 35.0
+    assert cpu["stepping_total"] == pytest.approx(5.5 + cpu["stepping"]["launcher"], abs=1e-3)
+    assert cpu["stepping_ms_per_step"] == pytest.approx(10 * cpu["stepping_total"], rel=1e-3)
+    assert cpu["stepping_wall"] == 4.0
 
 
 def exited_child(tmp_path: Path, role: str, module: str | None, code: int) -> Child:

@@ -137,7 +137,7 @@ def finish(p: subprocess.Popen) -> tuple[int, dict[str, Any], str]:
 
 def comparable(summary: dict[str, Any]) -> dict[str, Any]:
     s = json.loads(json.dumps(summary))
-    for k in ("wall_time", "recording", "recordings"):
+    for k in ("wall_time", "recording", "recordings", "cpu"):
         s.pop(k)
     for m in s["modules"].values():
         m.pop("pid")
@@ -212,6 +212,16 @@ def test_3mod_assembles_deterministically_with_a_full_recording(tmp_path, swarm_
     for name in ("coordinator", "recorder", "m1", "m2", "m3"):
         assert (tmp_path / "a" / "logs" / f"{name}.log").stat().st_size > 0
     assert json.loads((tmp_path / "a" / "summary.json").read_text()) == a
+    # where the CPU went: every process counted, each role's start-up and stepping
+    cpu = a["cpu"]
+    assert cpu["unknown"] == []
+    for role in ("coordinator", "recorder", "modules", "launcher"):
+        assert cpu["start_up"][role] > 0 and cpu["stepping"][role] > 0
+    assert cpu["stepping_total"] == pytest.approx(sum(cpu["stepping"].values()), abs=0.01)
+    assert cpu["modules_ms_per_step"] == pytest.approx(
+        1000 * cpu["stepping"]["modules"] / a["steps"], rel=1e-3)
+    assert {p["name"] for p in run["processes"] if p["cpu"] and p["cpu"] > 0} == {
+        "coordinator", "recorder", "m1", "m2", "m3"}
     # the recording: valid, both timelines, the expected entities
     rec = Path(a["recording"])
     assert rrd_verify(rec).returncode == 0
