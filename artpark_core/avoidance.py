@@ -77,6 +77,20 @@ def cover(params: RobotParams) -> tuple[float, float, float]:
     return a_f, a_r, radius
 
 
+@lru_cache(maxsize=64)
+def reach(params: RobotParams) -> float:
+    """How far [m] from P any point of either covering circle can lie: the farther circle
+    centre (the front one ``a_f`` ahead of P; the rear one at most ``l1`` + |``l2`` − ``a_r``|
+    away, whatever the joint) plus the radius."""
+    a_f, a_r, radius = cover(params)
+    return max(abs(a_f), params.l1 + abs(params.l2 - a_r)) + radius
+
+
+def _no_rows() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`barrier_constraints` without a row."""
+    return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+
+
 def cover_centres(q: np.ndarray, params: RobotParams) -> np.ndarray:
     """Centres of the front and rear covering circles: (…, 2, 2) — body, xy — for q (…, 4)."""
     q = np.asarray(q, dtype=float)
@@ -123,14 +137,31 @@ def barrier_constraints(q: np.ndarray, params: RobotParams, others: np.ndarray,
     Returns (A (M, 2), b (M,), h (M,) the clearances, owner (M,) the neighbour index of each
     row); only circle pairs with h < ``active_range`` give a row. ``partner``: the index of the
     leader being docked to, whose rear circle own front circle may meet (the coupling: the one
-    allowed contact); its other circle pairs still count."""
+    allowed contact); its other circle pairs still count.
+
+    Neighbours whose P is too far for any of their circles to come within ``active_range``
+    of one of its own (:func:`reach`) are left out first: the same rows, the work only for
+    those near."""
     others = np.asarray(others, dtype=float).reshape(-1, 4)
     if len(others) == 0:
-        return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+        return _no_rows()
+    uniform = all(p is params or p == params for p in others_params)
+    theirs = reach(params) if uniform else np.array([reach(p) for p in others_params])
+    bound = (reach(params) + theirs + margin + active_range) * (1 + 1e-9) + 1e-9
+    near = np.hypot(others[:, 0] - q[0], others[:, 1] - q[1]) <= bound
+    if not near.all():
+        idx = np.flatnonzero(near)
+        if len(idx) == 0:
+            return _no_rows()
+        at = {int(j): n for n, j in enumerate(idx)}
+        a, b, h, owner = barrier_constraints(
+            q, params, others[idx], [others_params[j] for j in idx], margin, gamma,
+            active_range, None if partner is None else at.get(partner))
+        return a, b, h, idx[owner]
     own_c = cover_centres(q, params)  # (2, 2)
     own_j = cover_jacobians(q, params)  # (2, 2, 2)
     r_own = cover(params)[2]
-    if all(p is params or p == params for p in others_params):
+    if uniform:
         their = cover_centres(others, params)  # (K, 2, 2)
         radii = np.full(len(others), 2 * r_own)
     else:

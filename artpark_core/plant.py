@@ -60,25 +60,41 @@ def rk4_step(q: np.ndarray, u: np.ndarray, dt: float, params: RobotParams) -> np
 def rk4_steps(q: np.ndarray, u: np.ndarray, dt: float, n: int, params: RobotParams
               ) -> np.ndarray:
     """``n`` RK4 steps of ``dt`` (:func:`rk4_step`, the command clipped once and held): the
-    same numbers as ``n`` calls of it, in plain floats in between. q (4,) → q (4,)."""
+    same numbers as ``n`` calls of it, in plain floats in between. q (4,) → q (4,).
+
+    Each stage is :func:`_rhs` written out in place (eq. 3 as
+    :func:`~artpark_core.kinematics.heading_rate` has it, the joint stop as :func:`_rhs` has
+    it), with the same operations in the same order — every module process runs this at every
+    plant step, where a call per stage cost a third of its time."""
     lim = params.limits
     v, omega = clip_command(np.asarray(u, dtype=float), lim)
     phi_max = lim.phi_max
     l1, l2 = params.l1, params.l2
     x, y, psi, phi = (float(c) for c in q)
     h, s = 0.5 * dt, dt / 6.0
+    cos, sin = math.cos, math.sin
+    hi = math.inf if phi_max is None else phi_max
+    up, down = omega > 0, omega < 0  # at the joint stop, ω acts only away from it
     for _ in range(n):
-        k1 = _rhs(x, y, psi, phi, v, omega, l1, l2, phi_max)
-        k2 = _rhs(x + h * k1[0], y + h * k1[1], psi + h * k1[2], phi + h * k1[3], v, omega,
-                  l1, l2, phi_max)
-        k3 = _rhs(x + h * k2[0], y + h * k2[1], psi + h * k2[2], phi + h * k2[3], v, omega,
-                  l1, l2, phi_max)
-        k4 = _rhs(x + dt * k3[0], y + dt * k3[1], psi + dt * k3[2], phi + dt * k3[3], v, omega,
-                  l1, l2, phi_max)
-        x = x + s * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        y = y + s * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        psi = psi + s * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        phi = phi + s * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
+        w1 = 0.0 if (phi >= hi and up) or (phi <= -hi and down) else omega
+        x1, y1 = v * cos(psi), v * sin(psi)
+        p1 = (v * sin(phi) + l2 * w1) / (l2 + l1 * cos(phi))
+        psi2, phi2 = psi + h * p1, phi + h * w1
+        w2 = 0.0 if (phi2 >= hi and up) or (phi2 <= -hi and down) else omega
+        x2, y2 = v * cos(psi2), v * sin(psi2)
+        p2 = (v * sin(phi2) + l2 * w2) / (l2 + l1 * cos(phi2))
+        psi3, phi3 = psi + h * p2, phi + h * w2
+        w3 = 0.0 if (phi3 >= hi and up) or (phi3 <= -hi and down) else omega
+        x3, y3 = v * cos(psi3), v * sin(psi3)
+        p3 = (v * sin(phi3) + l2 * w3) / (l2 + l1 * cos(phi3))
+        psi4, phi4 = psi + dt * p3, phi + dt * w3
+        w4 = 0.0 if (phi4 >= hi and up) or (phi4 <= -hi and down) else omega
+        x4, y4 = v * cos(psi4), v * sin(psi4)
+        p4 = (v * sin(phi4) + l2 * w4) / (l2 + l1 * cos(phi4))
+        x = x + s * (x1 + 2 * x2 + 2 * x3 + x4)
+        y = y + s * (y1 + 2 * y2 + 2 * y3 + y4)
+        psi = psi + s * (p1 + 2 * p2 + 2 * p3 + p4)
+        phi = phi + s * (w1 + 2 * w2 + 2 * w3 + w4)
         if phi_max is not None:
             phi = min(max(phi, -phi_max), phi_max)
     return np.array([x, y, psi, phi])

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from artpark_core.avoidance import (
+    DEFAULT_MARGIN,
     Avoider,
     barrier_constraints,
     box_redundant,
@@ -19,6 +20,7 @@ from artpark_core.avoidance import (
     cover,
     cover_centres,
     cover_jacobians,
+    reach,
     solve_qp2,
 )
 from artpark_core.contact import contacts
@@ -224,3 +226,33 @@ def test_rows_the_box_satisfies_change_nothing(rows: list[tuple[float, float, fl
     if viol <= 1e-9:
         assert np.allclose(kept, full, atol=1e-9)
     assert not box_redundant(a, b, np.array([True, False])).any()  # one axis free: keep all
+
+
+pose = st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-np.pi, np.pi),
+                 st.floats(-1.0, 1.0))
+
+
+@settings(max_examples=200, deadline=None)
+@given(pose, st.lists(pose, min_size=1, max_size=6), st.floats(0.0, 0.5))
+def test_far_neighbours_change_no_row_and_the_reach_bounds_the_covers(
+        q: tuple[float, ...], near: list[tuple[float, ...]], active: float) -> None:
+    params = RobotParams()
+    own = np.array(q)
+    centres = cover_centres(own, params)
+    assert np.all(np.hypot(*(centres - own[:2]).T) + cover(params)[2] <= reach(params) + 1e-12)
+    others = np.array(near)
+    # neighbours just beyond every circle's reach, placed between the near ones
+    far_at = 2 * reach(params) + DEFAULT_MARGIN + active + 1e-6
+    far = np.array([[q[0] + far_at * math.cos(a), q[1] + far_at * math.sin(a), a, 0.0]
+                    for a in (0.3, 2.0, -1.9)])
+    parts = [(far[:1], False), (others[:2], True), (far[1:], False), (others[2:], True)]
+    mixed = np.vstack([p for p, _ in parts])
+    keep = np.flatnonzero(np.concatenate([np.full(len(p), n) for p, n in parts]))
+    a0, b0, h0, k0 = barrier_constraints(own, params, others, [params] * len(others),
+                                         active_range=active)
+    a1, b1, h1, k1 = barrier_constraints(own, params, mixed, [params] * len(mixed),
+                                         active_range=active)
+    np.testing.assert_array_equal(a1, a0)
+    np.testing.assert_array_equal(b1, b0)
+    np.testing.assert_array_equal(h1, h0)
+    np.testing.assert_array_equal(keep[k0], k1)  # the owners, as indices of ``mixed``

@@ -22,8 +22,8 @@ from artpark_core.kinematics import (
     unwrap_to,
     wrap,
 )
-from artpark_core.plant import rk4_step
-from artpark_core.robot import RobotParams
+from artpark_core.plant import _rhs, clip_command, rk4_step, rk4_steps
+from artpark_core.robot import Limits, RobotParams
 
 L1, L2 = 0.1, 0.12
 angles = st.floats(-3 * np.pi, 3 * np.pi, allow_nan=False)
@@ -148,3 +148,33 @@ def test_plant_respects_limits_and_joint_stop() -> None:
         assert abs(q_next[3] - q[3]) <= 1.0 * 0.01 + 1e-12
         q = q_next
     assert abs(q[3] - np.radians(60)) < 1e-12  # stopped at the limit, not past it
+
+
+def _rk4_by_stages(q: np.ndarray, u: np.ndarray, dt: float, n: int,
+                   params: RobotParams) -> np.ndarray:
+    """The plant's RK4 as a textbook writes it, one :func:`_rhs` call per stage."""
+    v, omega = clip_command(u, params.limits)
+    phi_max, (x, y, psi, phi) = params.limits.phi_max, (float(c) for c in q)
+    for _ in range(n):
+        def at(s: tuple[float, ...], c: float, state=(x, y, psi, phi)) -> tuple[float, ...]:
+            return _rhs(*(a + c * b for a, b in zip(state, s, strict=True)), v, omega,
+                        params.l1, params.l2, phi_max)
+        k1 = _rhs(x, y, psi, phi, v, omega, params.l1, params.l2, phi_max)
+        k2 = at(k1, 0.5 * dt)
+        k3 = at(k2, 0.5 * dt)
+        k4 = at(k3, dt)
+        x, y, psi, phi = (a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4
+                          in zip((x, y, psi, phi), k1, k2, k3, k4, strict=True))
+        if phi_max is not None:
+            phi = min(max(phi, -phi_max), phi_max)
+    return np.array([x, y, psi, phi])
+
+
+@settings(max_examples=300, deadline=None)
+@given(coords, coords, angles, st.floats(-1.2, 1.2), st.floats(-2, 2), st.floats(-3, 3),
+       st.integers(1, 6), st.booleans())
+def test_the_plant_steps_are_the_textbook_stages_exactly(x, y, psi, phi, v, omega, n, stop):
+    params = RobotParams() if stop else RobotParams(limits=Limits(phi_max_deg=None))
+    q, u = np.array([x, y, psi, phi]), np.array([v, omega])
+    got = rk4_steps(q, u, 0.01, n, params)
+    np.testing.assert_array_equal(got, _rk4_by_stages(q, u, 0.01, n, params))
