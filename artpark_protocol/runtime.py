@@ -87,9 +87,11 @@ class Doorbell:
 class Backoff:
     """Sleep a little longer each idle poll: a few bare yields, then 20 µs doubling to ``cap``.
 
-    With a ``bell`` (:class:`Doorbell`): one yield and one 50 µs nap, then sleep on the bell
-    (at most ``idle`` s, so that what no bell rings for — signals, queries, liveliness — is
-    still seen); a ring starts over."""
+    With a ``bell`` (:class:`Doorbell`): sleep on the bell (at most ``idle`` s, so that what no
+    bell rings for — signals, queries, liveliness — is still seen) — but after a ring (and
+    when new) first one yield and one 50 µs nap, for a sample a moment behind its ring.
+    :meth:`reset` (the loop found work) goes straight to the bell next: the next message is a
+    step away, and polling for it would only take the CPU from the processes computing it."""
 
     def __init__(self, cap: float = 0.002, bell: Doorbell | None = None,
                  idle: float = 0.02) -> None:
@@ -97,18 +99,21 @@ class Backoff:
         self.bell = bell
         self.idle = idle
         self._n = 0
+        self._rung = True
 
     def reset(self) -> None:
         self._n = 0
+        self._rung = False
 
     def wait(self) -> None:
         self._n += 1
         if self.bell is not None:
-            if self._n == 1:
+            if self._rung and self._n == 1:
                 time.sleep(0)
-            elif self._n == 2:
+            elif self._rung and self._n == 2:
                 time.sleep(50e-6)
-            elif self.bell.wait(self.idle):
+            else:
+                self._rung = self.bell.wait(self.idle)
                 self._n = 0
         elif self._n <= 3:
             time.sleep(0)
