@@ -290,8 +290,8 @@ CPU_ROLES = ("modules", "coordinator", "recorder", "launcher")
 def where_the_time_goes(trials: list[Trial], sizes: list[int], strategies: list[str]
                         ) -> dict[str, Any]:
     """Per size and strategy (medians over the trials): the stepping's real-time factor
-    (``stepping_realtime_factor``), the CPU per step while stepping by role [ms]
-    (``cpu_ms_per_step``) and the CPU of the start-up [s] (``start_up_cpu``)."""
+    (``stepping_realtime_factor``), the CPU per step while stepping by role and of all of them
+    [ms] (``cpu_ms_per_step``) and the CPU of the start-up [s] (``start_up_cpu``)."""
     out: dict[str, Any] = {}
     for n in sizes:
         out[str(n)] = {}
@@ -302,7 +302,8 @@ def where_the_time_goes(trials: list[Trial], sizes: list[int], strategies: list[
                     [t.sim_time / t.stepping_wall for t in ts if t.stepping_wall]),
                 "cpu_ms_per_step": {
                     role: _median([t.cpu_ms_per_step[role] for t in ts if t.cpu_ms_per_step])
-                    for role in CPU_ROLES},
+                    for role in CPU_ROLES} | {"all": _median(
+                        [sum(t.cpu_ms_per_step.values()) for t in ts if t.cpu_ms_per_step])},
                 "start_up_cpu": _median([t.start_up_cpu for t in ts
                                          if t.start_up_cpu is not None]),
             }
@@ -348,10 +349,8 @@ def cpu_table(where: dict[str, Any], title: str) -> Any:
     for n, per in where.items():
         for i, (st, r) in enumerate(per.items()):
             ms = r["cpu_ms_per_step"]
-            known = [v for v in ms.values() if v is not None]
             t.add_row(n if i == 0 else "", st, _fmt(r["stepping_realtime_factor"], ".2f"),
-                      *(_fmt(ms.get(role), ".2f") for role in CPU_ROLES),
-                      _fmt(sum(known), ".2f") if len(known) == len(CPU_ROLES) else "—",
+                      *(_fmt(ms.get(role), ".2f") for role in (*CPU_ROLES, "all")),
                       _fmt(r["start_up_cpu"]))
     return t
 

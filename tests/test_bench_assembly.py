@@ -83,7 +83,7 @@ def test_where_the_time_goes_takes_the_medians_of_the_runs_cpu():
     trials.append(trial(3, "parallel", 40.0))  # an older run without the CPU counts
     spent = where_the_time_goes(trials, [4], ["parallel"])["4"]["parallel"]
     assert spent["stepping_realtime_factor"] == pytest.approx(2.0)  # 40 s in 10, 20, 40 s
-    assert spent["cpu_ms_per_step"] == dict.fromkeys(CPU_ROLES, 10.0)
+    assert spent["cpu_ms_per_step"] == dict.fromkeys(CPU_ROLES, 10.0) | {"all": 40.0}
     assert spent["start_up_cpu"] == 6.0
 
 
