@@ -287,3 +287,33 @@ def test_a_doorbell_rings_for_each_sample_and_the_sample_waits_in_its_channel() 
                 backoff.wait()
                 sample = channel.try_recv()
             assert sample.payload.to_bytes() == b"x%d" % i
+
+
+def test_a_loop_that_found_work_sleeps_on_its_bell_at_once_and_polls_only_after_a_ring():
+    from artpark_protocol.runtime import Backoff
+
+    class Bell:
+        def __init__(self, rings: list[bool]) -> None:
+            self.rings, self.calls = rings, 0
+
+        def wait(self, timeout: float) -> bool:
+            self.calls += 1
+            return self.rings.pop(0)
+
+    bell = Bell([True, False, True])
+    backoff = Backoff(bell=bell, idle=0.001)  # type: ignore[arg-type]
+    backoff.wait()  # new: a yield first (a ring may have come before it was made) ...
+    backoff.wait()  # ... and a nap ...
+    assert bell.calls == 0
+    backoff.wait()  # ... then the bell: rung
+    backoff.wait()
+    backoff.wait()  # after the ring: a yield and a nap again, then the bell: not rung
+    assert bell.calls == 1
+    backoff.wait()
+    assert bell.calls == 2
+    backoff.wait()  # not rung: straight back to the bell
+    assert bell.calls == 3
+    backoff.reset()  # work was found: the next message is a step away
+    bell.rings.append(False)
+    backoff.wait()
+    assert bell.calls == 4
