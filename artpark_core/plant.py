@@ -62,10 +62,10 @@ def rk4_steps(q: np.ndarray, u: np.ndarray, dt: float, n: int, params: RobotPara
     """``n`` RK4 steps of ``dt`` (:func:`rk4_step`, the command clipped once and held): the
     same numbers as ``n`` calls of it, in plain floats in between. q (4,) → q (4,).
 
-    Each stage is :func:`_rhs` written out in place (eq. 3 as
-    :func:`~artpark_core.kinematics.heading_rate` has it, the joint stop as :func:`_rhs` has
-    it), with the same operations in the same order — every module process runs this at every
-    plant step, where a call per stage cost a third of its time."""
+    :func:`_rhs` is written out in place (eq. 3 as :func:`~artpark_core.kinematics.heading_rate`
+    has it, the joint stop as :func:`_rhs` has it; stages 2–4 in a loop), with the same
+    operations in the same order — every module process runs this at every plant step, where
+    the calls per stage cost more than half of its time."""
     lim = params.limits
     v, omega = clip_command(np.asarray(u, dtype=float), lim)
     phi_max = lim.phi_max
@@ -75,26 +75,20 @@ def rk4_steps(q: np.ndarray, u: np.ndarray, dt: float, n: int, params: RobotPara
     cos, sin = math.cos, math.sin
     hi = math.inf if phi_max is None else phi_max
     up, down = omega > 0, omega < 0  # at the joint stop, ω acts only away from it
+    later = ((h, 2.0), (h, 2.0), (dt, 1.0))  # stages 2–4: (step to them, weight)
     for _ in range(n):
-        w1 = 0.0 if (phi >= hi and up) or (phi <= -hi and down) else omega
-        x1, y1 = v * cos(psi), v * sin(psi)
-        p1 = (v * sin(phi) + l2 * w1) / (l2 + l1 * cos(phi))
-        psi2, phi2 = psi + h * p1, phi + h * w1
-        w2 = 0.0 if (phi2 >= hi and up) or (phi2 <= -hi and down) else omega
-        x2, y2 = v * cos(psi2), v * sin(psi2)
-        p2 = (v * sin(phi2) + l2 * w2) / (l2 + l1 * cos(phi2))
-        psi3, phi3 = psi + h * p2, phi + h * w2
-        w3 = 0.0 if (phi3 >= hi and up) or (phi3 <= -hi and down) else omega
-        x3, y3 = v * cos(psi3), v * sin(psi3)
-        p3 = (v * sin(phi3) + l2 * w3) / (l2 + l1 * cos(phi3))
-        psi4, phi4 = psi + dt * p3, phi + dt * w3
-        w4 = 0.0 if (phi4 >= hi and up) or (phi4 <= -hi and down) else omega
-        x4, y4 = v * cos(psi4), v * sin(psi4)
-        p4 = (v * sin(phi4) + l2 * w4) / (l2 + l1 * cos(phi4))
-        x = x + s * (x1 + 2 * x2 + 2 * x3 + x4)
-        y = y + s * (y1 + 2 * y2 + 2 * y3 + y4)
-        psi = psi + s * (p1 + 2 * p2 + 2 * p3 + p4)
-        phi = phi + s * (w1 + 2 * w2 + 2 * w3 + w4)
+        w = 0.0 if (phi >= hi and up) or (phi <= -hi and down) else omega
+        p = (v * sin(phi) + l2 * w) / (l2 + l1 * cos(phi))
+        sx, sy, sp, sw = v * cos(psi), v * sin(psi), p, w  # Σ weight · k, stage 1 on
+        for c, weight in later:
+            ps, ph = psi + c * p, phi + c * w
+            w = 0.0 if (ph >= hi and up) or (ph <= -hi and down) else omega
+            p = (v * sin(ph) + l2 * w) / (l2 + l1 * cos(ph))
+            sx += weight * (v * cos(ps))
+            sy += weight * (v * sin(ps))
+            sp += weight * p
+            sw += weight * w
+        x, y, psi, phi = x + s * sx, y + s * sy, psi + s * sp, phi + s * sw
         if phi_max is not None:
             phi = min(max(phi, -phi_max), phi_max)
     return np.array([x, y, psi, phi])
