@@ -45,6 +45,7 @@ from artpark_protocol.errors import UserError
 from artpark_protocol.runtime import write_json
 from artpark_swarm import flags
 from artpark_swarm.argtypes import positive_int
+from artpark_swarm.summary import CPU_ROLES
 from artpark_swarm.supervisor import stop_up
 
 STRATEGIES: tuple[str, ...] = get_args(AssemblySettings.model_fields["strategy"].annotation)
@@ -281,10 +282,6 @@ def summarize(trials: list[Trial], sizes: list[int], strategies: list[str]
                 ratios.append(seq.sim_time / t.sim_time)
         out["speedup"][str(n)] = _median(ratios)
     return out
-
-
-CPU_ROLES = ("modules", "coordinator", "recorder", "launcher")
-"""The roles whose CPU a run's summary counts (``cpu``)."""
 
 
 def where_the_time_goes(trials: list[Trial], sizes: list[int], strategies: list[str]

@@ -13,6 +13,9 @@ from pydantic import ValidationError
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import Event, RunResult
 
+CPU_ROLES = ("modules", "coordinator", "recorder", "launcher")
+"""The roles whose CPU the summary's ``cpu`` counts (every module's together)."""
+
 NO_MODULE_RESULT: dict[str, Any] = {"final": None, "docked_to": None, "dock_time": None,
                                     "front_coupler": None, "rear_coupler": None}
 """A module's entry when the coordinator never said how the run ended."""

@@ -41,7 +41,7 @@ from artpark_protocol.messages import FaultRecord, RunResult
 from artpark_protocol.runtime import StopFlag, write_json
 from artpark_swarm.progress import EVENT_LINES, Listener, Progress
 from artpark_swarm.recordings import next_recording, recording_files, repair, verify
-from artpark_swarm.summary import build_summary, print_summary, result_of
+from artpark_swarm.summary import CPU_ROLES, build_summary, print_summary, result_of
 from artpark_swarm.supervisor import (
     Child,
     Supervisor,
@@ -277,9 +277,8 @@ def cpu_use(children: list[Child], steps: int, loop_wall_time: float | None,
     stepping) and this launcher — with their totals and the stepping's ms per step (all
     processes, and the modules'). ``unknown``: processes whose use is not known (not reaped
     here); ``stepping_wall``: the coordinator's wall seconds from the first step to the last."""
-    roles = ("coordinator", "recorder", "modules", "launcher")
-    start = dict.fromkeys(roles, 0.0)
-    after = dict.fromkeys(roles, 0.0)
+    start = dict.fromkeys(CPU_ROLES, 0.0)
+    after = dict.fromkeys(CPU_ROLES, 0.0)
     unknown = []
     for ch in children:
         role = "modules" if ch.role == "module" else ch.role

@@ -226,5 +226,14 @@ def test_the_printed_summary_names_chain_docks_and_faults(capsys):
     assert "dock position error: median 1.00 mm, p95 1.00 mm" in out
     assert "fault: m2 rejected at 0.50 s" in out
     assert "40 steps" in out and "(assembled)" in out
+    assert "CPU:" not in out  # a summary the launcher did not count
+    s["cpu"] = {"start_up": {"coordinator": 1.0, "recorder": 1.0, "modules": 2.5, "launcher": 0.5},
+                "stepping": {"coordinator": 0.4, "recorder": 0.6, "modules": 1.2, "launcher": 0.2},
+                "start_up_total": 5.0, "stepping_total": 2.4, "stepping_ms_per_step": 60.0,
+                "modules_ms_per_step": 30.0, "stepping_wall": 1.3, "unknown": ["m2"]}
+    print_summary(s, "assembled")
+    assert ("CPU: start-up 5.0 s (modules 2.5 s); stepping 2.4 s in 1.3 s of wall, 60.0 ms a "
+            "step: modules 1.2 s, coordinator 0.4 s, recorder 0.6 s, launcher 0.2 s (not "
+            "counted: m2)") in capsys.readouterr().out
     print_summary(build_summary(CONFIG, None, {}, 1.0, "r.rrd"), "no result")
     assert "NOT assembled: -" in capsys.readouterr().out

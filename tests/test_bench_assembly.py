@@ -10,13 +10,13 @@ from pathlib import Path
 import pytest
 
 from artpark_swarm.bench_assembly import (
-    CPU_ROLES,
     Trial,
     area_for,
     scatter_seeds,
     summarize,
     where_the_time_goes,
 )
+from artpark_swarm.summary import CPU_ROLES
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
