@@ -146,8 +146,9 @@ def barrier_constraints(q: np.ndarray, params: RobotParams, others: np.ndarray,
     if len(others) == 0:
         return _no_rows()
     uniform = all(p is params or p == params for p in others_params)
-    theirs = reach(params) if uniform else np.array([reach(p) for p in others_params])
-    bound = (reach(params) + theirs + margin + active_range) * (1 + 1e-9) + 1e-9
+    own = reach(params)
+    theirs = own if uniform else np.array([reach(p) for p in others_params])
+    bound = (own + theirs + margin + active_range) * (1 + 1e-9) + 1e-9
     near = np.hypot(others[:, 0] - q[0], others[:, 1] - q[1]) <= bound
     if not near.all():
         idx = np.flatnonzero(near)
