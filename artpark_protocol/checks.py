@@ -356,8 +356,9 @@ def _assignment(msg: Assignment, b: Bounds) -> None:
     if msg.drive is not None and msg.drive not in b.drives:
         raise Rejected(INCONSISTENT, f"{_who(msg)}: phase {msg.drive} is not a drive of the "
                                      f"run's scenario")
-    if msg.task in ("dock", "undock") and msg.leader is None or (
-            msg.task not in ("dock", "stage", "undock", "drive") and msg.leader is not None):
+    if msg.task in ("dock", "undock", "follow") and msg.leader is None or (
+            msg.task not in ("dock", "stage", "undock", "drive", "follow")
+            and msg.leader is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with leader {msg.leader!r}")
     if msg.task != "undock" and (msg.distance is not None or msg.speed is not None):
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with a back-out")

@@ -3,9 +3,9 @@
 Every message carries the :class:`Header` — its sender's swarm and id, the step and the sim time
 it belongs to — and travels on one key of :mod:`artpark_protocol.keys`; :func:`decode` checks
 that the payload fits the key (model, swarm, sender, addressee). Words: an :class:`Assignment`
-gives a module a **task** (idle, dock, hold, stage, undock); a :class:`ModuleState` reports
-its **phase**, what it is doing about it (idle, docking, docked, holding, staging, waiting,
-undocking).
+gives a module a **task** (idle, dock, hold, stage, undock, drive, follow); a
+:class:`ModuleState` reports its **phase**, what it is doing about it (idle, docking, docked,
+holding, staging, waiting, undocking, driving).
 """
 
 from __future__ import annotations
@@ -44,12 +44,13 @@ FloatNaN = Annotated[
 ]
 """A float that may be NaN (or ±inf); encoded as JSON null, decoded from null as NaN."""
 
-Task = Literal["idle", "dock", "hold", "stage", "undock", "drive"]
+Task = Literal["idle", "dock", "hold", "stage", "undock", "drive", "follow"]
 """What the coordinator asks of a module: stand still, dock to a leader, hold still (head),
 drive to a pose and wait there (a staging pose near its slot until its leader stands, in
 parallel assembly; a goal of a disperse phase), open the latch to its leader (and back out),
 drive as part of the assembled chain (the head along the phase's path, a follower after its
-leader)."""
+leader), ride docked behind its leader while its part's first module docks (assembly in
+parts)."""
 Phase = Literal["idle", "docking", "docked", "holding", "staging", "waiting", "undocking",
                 "driving"]
 """What a module is doing: nothing, docking, docked (attached), holding (the head), driving to
@@ -273,7 +274,8 @@ class RobotView(_Strict):
 
 
 class Motion(Header):
-    """Module → its follower, each step while the chain drives (published before it moves): its
+    """Module → its follower, each step while the chain drives, or while it docks towing its
+    part and while it is towed (published before it moves): its
     state ``q`` at the step's start and how its rear axle moves during the step, ``rear`` =
     [speed along the rear heading, rear heading rate] (:mod:`artpark_core.chain_model`)."""
 

@@ -13,7 +13,7 @@ not kept.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
@@ -65,3 +65,19 @@ class StateCache:
             if st is not None and st.step <= step:
                 out.append(st)
         return out
+
+
+def train_behind(me: str, states: Mapping[str, ModuleState]) -> set[str]:
+    """The modules latched behind ``me``, all the way down, as their last ``states`` say."""
+    behind: dict[str, list[str]] = {}
+    for m, st in states.items():
+        if st.docked_to is not None and m != me:
+            behind.setdefault(st.docked_to, []).append(m)
+    train: set[str] = set()
+    todo = list(behind.get(me, ()))
+    while todo:
+        m = todo.pop()
+        if m not in train and m != me:
+            train.add(m)
+            todo.extend(behind.get(m, ()))
+    return train

@@ -62,7 +62,7 @@ from artpark_protocol.messages import (
 from artpark_protocol.runtime import Backoff, Doorbell, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
 from modules.chain_link import ChainFollower
-from modules.leader_state import StateCache
+from modules.leader_state import StateCache, train_behind
 from modules.robot import RobotSide
 from modules.world import WorldSide
 
@@ -262,13 +262,17 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 readings = replace(readings, position=position, neighbours=near)
             else:  # localisation still (staging drives on it), no neighbours sensed
                 readings = replace(readings, position=world.surroundings({})[0])
-            driving = robot.assignment is not None and robot.assignment.task == "drive"
-            follows.follow(robot.docked_to if driving else None)
+            task = robot.assignment.task if robot.assignment is not None else None
+            driving, towed = task == "drive", task == "follow"
+            robot.train = train_behind(module_id, cache.newest)
+            robot.towing = any(st.docked_to == module_id for st in cache.newest.values())
+            follows.follow(robot.docked_to if driving or towed else None)
             follows.drain(dropped)  # (others' chains drive too: let theirs go every step)
-            if driving and robot.docked_to is not None:
+            if (driving or towed) and robot.docked_to is not None:
                 lead_state = cache.newest.get(robot.docked_to)
-                if robot.drive_steps == 0 or (lead_state is not None
-                                              and lead_state.phase == "driving"):
+                first = robot.drive_steps == 0 if driving else robot.follow_steps == 0
+                moves = ("driving",) if driving else ("docking", "driving")
+                if first or (lead_state is not None and lead_state.phase in moves):
                     motion = follows.wait(k, config.sim.step_timeout / 4, stop, dropped)
                     if motion is None:
                         log.warning("[%d] no motion from %s within %g s: standing", k,
@@ -279,7 +283,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                         readings = replace(readings, coupler_angle=beta,
                                            leader_rear=(motion.rear[0], motion.rear[1]))
             u, view = robot.step(readings)
-            if driving and robot.rear is not None:
+            if (driving or robot.towing) and robot.rear is not None:
                 pub_motion.put(encode(Motion(swarm=swarm, module=module_id, step=k, sim_time=t,
                                              q=[float(x) for x in q],
                                              rear=[float(x) for x in robot.rear])))

@@ -37,7 +37,11 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    the coordinator said, with the safety filter off (the way back is the chain's line);
 7. driving (the assembled chain drives as one robot, task ``drive``): the head along the
    phase's path, each follower after its leader's rear axle as its leader's message of the same
-   step and the pin's encoder tell (:meth:`RobotSide._drive`); the latches stay closed.
+   step and the pin's encoder tell (:meth:`RobotSide._drive`); the latches stay closed;
+8. towed (assembly in parts, task ``follow``): a docked module rides behind its leader the same
+   way while its part's first module docks (:meth:`RobotSide._follow`); a module that others
+   are latched behind (:attr:`RobotSide.towing`) tells its rear axle's motion every step it
+   docks, does not make way while it waits, and its filter leaves its own train out.
 
 Idle, holding, waiting and docked modules command v = ω = 0 — but a waiting or idle module
 that a module of higher priority presses against makes way (a back-off; a waiting one then
@@ -47,7 +51,7 @@ refused (:class:`~artpark_protocol.messages.Rejected`, nothing changes): a leade
 module of the run or is the module itself, and any task once docked — the coupler is latched —
 but ``undock`` from the leader it is docked to (the latch opens; the module backs out, or
 stands, idle, free to take a new task: a split, or the coordinator splitting a chain whose
-next slot a lost body blocks) and ``drive`` after it.
+next slot a lost body blocks), ``drive`` after it and ``follow`` it.
 """
 
 from __future__ import annotations
@@ -173,8 +177,15 @@ class RobotSide:
         """steps driven since the drive task came (0: the first is next — the whole chain sets
         off in it, so a follower waits for its leader's motion then)"""
         self.rear: tuple[float, float] | None = None
-        """driving: this step's motion of its rear axle (speed, rear heading rate), for its
-        follower"""
+        """driving, towed or towing: this step's motion of its rear axle (speed, rear heading
+        rate), for its follower"""
+        self.follow_steps = 0
+        """steps towed since the follow task came (0: the first is next — its leader sets off
+        in it)"""
+        self.towing = False
+        """a module is latched behind it (the process sets it from the swarm's states)"""
+        self.train: set[str] = set()
+        """the modules latched behind it, all the way down (its filter leaves them out)"""
         self.backout = 0
         """undocking: the steps of backing out left"""
         self.backout_speed = 0.0
@@ -209,7 +220,7 @@ class RobotSide:
             return Rejected(UNKNOWN_ID, f"{a.task} {a.leader!r}: not a module of the run")
         if a.leader == self.id:
             return Rejected(SELF_REFERENCE, f"{a.task} {a.leader!r}: itself")
-        if self.docked_to is not None and not (a.task in ("undock", "drive")
+        if self.docked_to is not None and not (a.task in ("undock", "drive", "follow")
                                                and a.leader == self.docked_to):
             return Rejected(CONTRADICTORY, f"{a.task} {a.leader or ''}".strip()
                             + f" while docked to {self.docked_to}: ignored")
@@ -271,6 +282,8 @@ class RobotSide:
             self.drive_kmax = max_curvature(min(limits), robots) if limits else math.inf
             if a.leader is None:
                 self.phase = "driving"
+        elif a.task == "follow":
+            self.follow_steps = 0  # (docked: refusal() saw to that; the phase stays)
         elif a.task == "hold":
             self.phase = "holding"
         elif a.task == "idle":
@@ -298,8 +311,12 @@ class RobotSide:
         if self.phase == "undocking":
             return self._back_out(view)
         self.rear = None
+        started = self.phase
         if self.assignment is not None and self.assignment.task == "drive":
             return self._drive(readings, view)
+        if (self.assignment is not None and self.assignment.task == "follow"
+                and self.docked_to is not None):
+            return self._follow(readings, view)
         if self.phase == "docking" and readings.latched:
             self.phase = "docked"
             self.docked_to = self.leader
@@ -312,7 +329,7 @@ class RobotSide:
             u = self._control(readings, view)
         elif self.phase == "staging" and readings.position is not None:
             u = self._stage(readings, view)
-        elif self.phase == "waiting" and self._crowded(readings):
+        elif self.phase == "waiting" and not self.towing and self._crowded(readings):
             self.phase = "staging"  # make way, then return to the staging pose
         elif self.phase == "idle" and self._crowded(readings):
             pass  # make way (the back-off below), then stand where that left it
@@ -321,6 +338,8 @@ class RobotSide:
         if moving and self.config.avoidance.enabled and not self.engage:
             u = self._avoid(u, readings, view)  # (arrived and stopped: nothing to filter)
         self.u = u
+        if self.towing and "docking" in (started, self.phase):  # (and the step it latches)
+            self.rear = self._rear_of(u, readings.phi)
         view.v, view.omega = float(u[0]), float(u[1])
         return u, view
 
@@ -334,23 +353,51 @@ class RobotSide:
         axle's motion this step is :attr:`rear`, for its follower."""
         assert self.drive is not None
         self.drive_steps += 1
-        p, phi = self.params, readings.phi
         if self.docked_to is None:  # the head
             u = self._head_command(readings)
-        elif readings.leader_rear is not None and readings.coupler_angle is not None:
-            v_r, pr = readings.leader_rear
-            v, psidot = follower_motion(v_r, pr, readings.coupler_angle,
-                                        self.config.robot_for(self.docked_to).rear_coupler,
-                                        p.front_coupler)
-            u = np.array([v, joint_rate_for(psidot, v, phi, p)])
-            self.phase = "driving" if abs(v_r) > 0 or abs(pr) > 0 else "docked"
         else:
-            u, self.phase = np.zeros(2), "docked"
-        psidot = heading_rate(phi, float(u[0]), float(u[1]), p.l1, p.l2)
-        self.rear = rear_motion(float(u[0]), psidot, float(u[1]), phi, p)
+            u = self._after_leader(readings)
+            lead = readings.leader_rear
+            moving = (lead is not None and readings.coupler_angle is not None
+                      and (abs(lead[0]) > 0 or abs(lead[1]) > 0))
+            self.phase = "driving" if moving else "docked"
+        self.rear = self._rear_of(u, readings.phi)
         self.u = u
         view.v, view.omega = float(u[0]), float(u[1])
         return u, view
+
+    def _follow(self, readings: Readings, view: RobotView) -> tuple[np.ndarray, RobotView]:
+        """Towed (task ``follow``): behind its leader as a driving follower is
+        (:meth:`_after_leader`), ``driving`` in every step its leader's motion came (its leader
+        docks and says so every step, standing or not), ``docked`` once none comes."""
+        self.follow_steps += 1
+        u = self._after_leader(readings)
+        self.phase = "driving" if readings.leader_rear is not None else "docked"
+        self.rear = self._rear_of(u, readings.phi)
+        self.u = u
+        view.v, view.omega = float(u[0]), float(u[1])
+        return u, view
+
+    def _after_leader(self, readings: Readings) -> np.ndarray:
+        """A docked follower's (v, ω): its P where its leader's rear axle carries the pin
+        (:func:`~artpark_core.chain_model.follower_motion`, from the leader's message and the
+        pin's encoder), its joint as its rear axle's no-slip demands; standing without them."""
+        if readings.leader_rear is None or readings.coupler_angle is None:
+            return np.zeros(2)
+        assert self.docked_to is not None
+        p = self.params
+        v_r, pr = readings.leader_rear
+        v, psidot = follower_motion(v_r, pr, readings.coupler_angle,
+                                    self.config.robot_for(self.docked_to).rear_coupler,
+                                    p.front_coupler)
+        return np.array([v, joint_rate_for(psidot, v, readings.phi, p)])
+
+    def _rear_of(self, u: np.ndarray, phi: float) -> tuple[float, float]:
+        """Its rear axle's motion (speed, rear heading rate) under command ``u`` at body angle
+        ``phi``."""
+        p = self.params
+        psidot = heading_rate(phi, float(u[0]), float(u[1]), p.l1, p.l2)
+        return rear_motion(float(u[0]), psidot, float(u[1]), phi, p)
 
     def _head_command(self, readings: Readings) -> np.ndarray:
         """The head's (v, ω) on the drive's path: a circle or curvature profile on odometry, or
@@ -410,7 +457,7 @@ class RobotSide:
 
     def _neighbours(self, readings: Readings) -> tuple[list[str], np.ndarray, list, list[int]]:
         """The sensed neighbours: ids, states (K, 4), geometry, priority ranks."""
-        ids = list(readings.neighbours)
+        ids = [m for m in readings.neighbours if m not in self.train]
         others = np.array([readings.neighbours[m] for m in ids]).reshape(-1, 4)
         robots = [self.config.robot_for(m) for m in ids]
         ranks = [self.ranks.get(m, len(self.ranks) + 1) for m in ids]

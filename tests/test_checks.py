@@ -204,6 +204,8 @@ REJECTED: list[tuple[str, Header, str]] = [
                                       rear=[math.inf, 0.0]), C.OUT_OF_RANGE),
     ("a motion from far away", Motion(**h("m2", 5), q=[900.0, 0.3, 0.4, 0.2], rear=[0.1, 0.0]),
      C.OUT_OF_WORLD),
+    ("a follow without a leader", Assignment(**h("coordinator", 1), to="m2", task="follow"),
+     C.INCONSISTENT),
     ("a drive without its phase", Assignment(**h("coordinator", 1), to="m2", task="drive",
                                              leader="m1"), C.INCONSISTENT),
     ("a drive of no drive phase", Assignment(**h("coordinator", 1), to="m2", task="drive",

@@ -273,3 +273,36 @@ def test_the_head_pursues_waypoints_to_the_last_one_within_what_the_chain_follow
     assert max(abs(k) for k in kappas) <= kmax + 1e-9
     assert max(abs(b - a) for a, b in zip(kappas, kappas[1:], strict=False)) <= (
         4.0 * 0.1 * 0.05 + 1e-9)  # eased: curvature_rate x speed x period
+
+
+def test_a_towed_follower_rides_on_its_leaders_motion_and_stands_without_it():
+    """Task follow (assembly in parts): docked behind its leader, it moves as in a drive while
+    its leader's motion comes, says so (phase driving), tells its own rear axle's motion to the
+    module behind it, and stands docked once none comes."""
+    c = SwarmConfig.model_validate(chain_config({"length": 1, "circle": {"radius": 0.5}}))
+    f = RobotSide(c, "m2")
+    f.resume(None, "m1", ["m1", "m2", "m3", "m4"])
+    f.assign(Assignment(swarm=c.swarm, module="coordinator", step=0, sim_time=0.0, to="m2",
+                        task="follow", leader="m1"))
+    p = c.robot_for("m2")
+    u, _ = f.step(Readings(phi=0.1, coupler_angle=0.2, leader_rear=(0.1, 0.3)))
+    v, psidot = cm.follower_motion(0.1, 0.3, 0.2, p.rear_coupler, p.front_coupler)
+    assert u == pytest.approx([v, cm.joint_rate_for(psidot, v, 0.1, p)])
+    assert f.phase == "driving" and f.docked_to == "m1"
+    assert f.rear == pytest.approx(cm.rear_motion(u[0], psidot, u[1], 0.1, p))
+    u, _ = f.step(Readings(phi=0.1))
+    assert not u.any() and f.phase == "docked" and f.docked_to == "m1"
+
+
+def test_the_train_behind_a_module_is_every_module_latched_behind_it_all_the_way_down():
+    from modules.leader_state import train_behind
+
+    def st(m: str, docked_to: str | None) -> ModuleState:
+        return ModuleState(swarm="s", module=m, step=0, sim_time=0.0, q=[0.0] * 4,
+                           phase="docked" if docked_to else "waiting", docked_to=docked_to)
+
+    states = {"m5": st("m5", None), "m6": st("m6", "m5"), "m7": st("m7", "m6"),
+              "m8": st("m8", None), "m9": st("m9", "m8")}
+    assert train_behind("m5", states) == {"m6", "m7"}
+    assert train_behind("m6", states) == {"m7"}
+    assert train_behind("m7", states) == set() and train_behind("m8", states) == {"m9"}
