@@ -513,8 +513,27 @@ def split_links(links: set[tuple[str, str]], at: list[str]) -> set[tuple[str, st
     return {(f, lead) for f, lead in links if f not in behind}
 
 
+PART_SIZE = 8
+"""Followers per part of a parallel assembly with ``assembly.parts: auto``."""
+
+
 class AssemblySettings(_Strict):
     """The chain to build."""
+
+    def parts_for(self, n: int) -> int:
+        """How many parts a chain of ``n`` modules is built in (1 with ``sequential``)."""
+        if self.strategy != "parallel":
+            return 1
+        if self.parts == "auto":
+            return max(1, -(-(n - 1) // PART_SIZE))
+        return self.parts
+
+    @model_validator(mode="after")
+    def _parts_parallel(self) -> AssemblySettings:
+        if self.parts != "auto" and self.parts > 1 and self.strategy != "parallel":
+            raise ValueError(f"parts {self.parts} needs strategy parallel (sequential docks "
+                             f"one module at a time)")
+        return self
 
     head: str = Field("auto", description="module id of the chain's head, or auto")
     order: list[str] | Literal["auto"] = Field(
@@ -527,6 +546,16 @@ class AssemblySettings(_Strict):
     )
     staging: StagingSettings = Field(default_factory=StagingSettings,
                                      description="where a follower waits before it docks")
+    parts: Annotated[int, Field(ge=1, le=8)] | Literal["auto"] = Field(
+        "auto", description="parallel: the chain is built in this many parts at once; the "
+                            "first from the head, each other one behind its first module, "
+                            "which waits on the chain's line (the n-th part n x part_gap behind "
+                            "its slot), then docks towing it; auto: one part per "
+                            f"{PART_SIZE} followers begun (1: the chain grows from the head "
+                            "alone)"
+    )
+    part_gap: float = Field(1.4, gt=0, le=5, description="how far behind its slot a part's "
+                                                         "first module waits [m]")
 
 
 class HeadPose(_Strict):

@@ -16,6 +16,15 @@ at a time: a follower is sent off (to stage, or to dock from straight behind its
 :meth:`ChainBuilder.in_lane`) only once its leader stands, the others stay idle. A module
 that leaves, stalls or is rejected is a fault.
 
+In parts (parallel, ``assembly.parts``, :meth:`ChainBuilder.part_starts`): the followers are
+cut into parts, the first the largest. The first part grows from the head as above. Every other
+part's first module waits on the chain's line, n × ``assembly.part_gap`` behind its slot (for
+the n-th part after the first); its part's other modules (its trailers) stage and dock behind it
+as behind a chain's tail (:meth:`ChainBuilder._trailer_pose`), though it does not stand in the
+chain yet. Once the module ahead of it stands, the part's first docks, straight in along the
+line, towing the trailers docked behind it (task ``follow``); after :data:`PART_WAIT` it goes
+with those that have docked, and the rest dock once it stands.
+
 Losses (:meth:`ChainBuilder.lose`, when the coordinator gives a gone module up). Its body stays
 where it last stood, an obstacle for the contact check as for the others' avoidance. A module
 lost while docked — or the head, which never moves — stays in the chain as a passive link: its
@@ -66,6 +75,7 @@ from coordinator.assembly import (
     clear_staging,
     in_the_way,
     plan_rest,
+    staging_poses,
 )
 
 RESTAGE_AFTER = 20.0
@@ -73,6 +83,9 @@ RESTAGE_AFTER = 20.0
 is sent back to its staging pose."""
 RESTAGE_PROGRESS = 0.05
 """[m] headway toward the docking target that counts as progress."""
+PART_WAIT = 20.0
+"""[s] of sim time a part's first module whose leader stands waits for the rest of its part to dock
+behind it; then it docks towing those that have."""
 STAGING_MOVED = 0.01
 """[m] a staging pose that moved farther than this in a new plan is sent again."""
 RELEASE_GAP = 0.05
@@ -131,8 +144,14 @@ class ChainBuilder:
         self.rank = {m: j for j, m in enumerate(self.order)}
         """priority of each module when two block each other: its slot (the head first)"""
         self.parallel = config.assembly.strategy == "parallel"
+        self.parts = config.assembly.parts_for(len(self.order))
+        """parts built at once (:meth:`part_starts`); 1: the chain grows from the head alone"""
         self.staged: set[str] = set()
         """followers sent to their staging pose"""
+        self.sent: dict[str, list[float]] = {}
+        """the staging pose each follower was last sent to"""
+        self.part_ready: dict[str, float] = {}
+        """parts' first modules: since when [s] their leader stands, their part not complete"""
         self.slots: dict[str, list[float]] = {}
         """each follower's slot pose (its P when docked in the final chain, world)"""
         self.staging: dict[str, list[float]] = {}
@@ -171,7 +190,56 @@ class ChainBuilder:
         return chain
 
     def stationary(self, module: str) -> bool:
-        return module == self.head or module in self.confirmed
+        """``module`` stands: the head, or docked — with parts, docked all the way to the
+        head (a part's trailers dock while its first module still waits)."""
+        if self.parts < 2:
+            return module == self.head or module in self.confirmed
+        return module == self.head or module in self.assembled_chain()
+
+    def part_starts(self) -> list[int]:
+        """Chain indices of the parts' first modules after the first part (which starts at the
+        head's follower): :attr:`parts` parts of the followers, the first the largest."""
+        n = len(self.order) - 1
+        if self.parts < 2 or n < 2 * self.parts:
+            return []
+        size = -(-n // self.parts)
+        return [1 + j * size for j in range(1, self.parts) if 1 + j * size < len(self.order)]
+
+    def part_head(self, f: str) -> str | None:
+        """The first module of follower ``f``'s part, while that one is not in the chain yet:
+        ``f`` docks behind it where it waits, and rides behind it as it docks (None: ``f``
+        leads its part, or is in the first part, which is built from the head)."""
+        if f not in self.leader_of:
+            return None
+        i = self.order.index(f)
+        starts = [j for j in self.part_starts() if j <= i]
+        if not starts or starts[-1] == i:
+            return None
+        gh = self.order[starts[-1]]
+        return None if self.stationary(gh) else gh
+
+    def trailers(self, f: str) -> list[str]:
+        """The modules of the part ``f`` leads (none if it leads none), in chain order."""
+        if f not in self.leader_of:
+            return []
+        i = self.order.index(f)
+        starts = self.part_starts()
+        if i not in starts:
+            return []
+        end = next((j for j in starts if j > i), len(self.order))
+        return [m for m in self.order[i + 1:end] if m not in self.gone and m not in self.lost]
+
+    def _trailer_pose(self, f: str, gh: str) -> list[float]:
+        """Where trailer ``f`` waits: its staging pose (back, side, toe, alternating) for the
+        slot it takes behind its part's first module ``gh`` standing at the pose it was sent
+        to."""
+        st = self.config.assembly.staging
+        n = self.order.index(f) - self.order.index(gh)
+        q = np.array([*self.sent[gh], 0.0])
+        slot = slot_poses(q, n, self.config.robot_for(gh), self.config.robot)[-1]
+        pose = staging_poses(slot[None, :], st.back, st.side, toe=math.radians(st.toe_deg),
+                             first=self.order.index(f) - 1)[0]
+        return [float(c) for c in pose]
 
     def _watch_approach(self, f: str, lead: str, t: float) -> list[Action]:
         """A docking follower that has not come 5 cm closer to its target in
@@ -440,7 +508,17 @@ class ChainBuilder:
         poses = clear_staging(slots, st.back, st.side, where, robots, self.config.robot, lost,
                               toe=math.radians(st.toe_deg), first=len(chain) - 1)
         kept = {f: p for f, p in self.staging.items() if f in chain}
-        return kept | {f: [float(c) for c in p] for f, p in zip(rest, poses, strict=True)}
+        if self.parts > 1:  # a part's first waits on the line; a trailer's pose is its head's
+            poses = np.array(poses, dtype=float)
+            at = {f: k for k, f in enumerate(rest)}
+            for n, j in enumerate(self.part_starts(), 1):  # each part behind the one before
+                f = self.order[j]
+                if f in at:
+                    poses[at[f]] = staging_poses(slots[at[f]][None, :],
+                                                 n * self.config.assembly.part_gap, 0.0)[0]
+            kept |= {f: self.sent[f] for f in rest if f in self.sent and f in self.staged
+                     and self.part_head(f) is not None}
+        return {f: [float(c) for c in p] for f, p in zip(rest, poses, strict=True)} | kept
 
     def carry_on(self, old: ChainBuilder, t: float) -> None:
         """A new phase's plan takes over the run from ``old``: what is known of every module,
@@ -534,8 +612,13 @@ class ChainBuilder:
             lead = self.leader_of[f]
             if f in self.assigned or f in self.gone:
                 continue  # (a gone leader that stands — docked, or the head — is docked to)
+            gh = self.part_head(f)
+            if gh is not None:
+                actions.extend(self._trailer_step(f, lead, gh))
+                continue
+            train = self.trailers(f)
             ready = self.parallel or self.stationary(lead)  # sequential: one at a time
-            at_once = self.behind_line(f) if self.parallel else self.in_lane(f)
+            at_once = (self.behind_line(f) and not train) if self.parallel else self.in_lane(f)
             if ready and f not in self.staged and not (self.stationary(lead) and at_once):
                 actions.extend(self._stage(f, lead, f"{f} stages"))
                 if not self.parallel:
@@ -543,21 +626,65 @@ class ChainBuilder:
             elif self.stationary(lead) and (f not in self.staged or self.waiting(f)
                                             or (f not in self.restaged
                                                 and self.behind_slot(f))):
+                towed = self._towed(f, train, t)
+                if towed is None:
+                    continue  # its part is still docking behind it
                 self.assigned.add(f)
                 self.restaged.discard(f)
                 actions.append(Action("assign", module=f, task="dock", leader=lead,
                                       rank=self.rank[f]))
-                actions.append(Action("event", event="assigned", text=f"{f} docks to {lead}",
+                actions.append(Action("event", event="assigned", text=f"{f} docks to {lead}"
+                                      + (f", towing {', '.join(towed)}" if towed else ""),
                                       data={"follower": f, "leader": lead}))
+                actions.extend(Action("assign", module=m, task="follow",
+                                      leader=self.leader_of[m], rank=self.rank[m])
+                               for m in towed)
                 if not self.parallel:
                     actions.extend(self._make_way(f))
         actions.extend(self.check_contacts(t))
         return actions
 
+    def _towed(self, f: str, train: list[str], t: float) -> list[str] | None:
+        """A part's first module ``f``, waiting with its leader standing: the modules of its part it
+        tows when it docks now — all of them once they have docked behind it, or after
+        :data:`PART_WAIT` those that have (the others then dock once it is in the chain) —
+        or None: wait (one is docking behind it now)."""
+        if not train:
+            return []
+        since = self.part_ready.setdefault(f, t)
+        behind: list[str] = []
+        for m in train:
+            if m not in self.confirmed:
+                break
+            behind.append(m)
+        if len(behind) == len(train):
+            return behind
+        docking = any(m in self.assigned and m not in self.confirmed for m in train)
+        return behind if t - since >= PART_WAIT and not docking else None
+
+    def _trailer_step(self, f: str, lead: str, gh: str) -> list[Action]:
+        """Trailer ``f`` of the part ``gh`` leads: staged behind ``gh`` once that one was sent to
+        its staging pose; sent to dock to ``lead`` (``gh`` or the trailer before it) once it
+        waits there and ``lead`` stands behind the waiting ``gh``."""
+        if gh not in self.sent or gh in self.assigned:
+            return []  # (its head docks now: the rest dock once it is in the chain)
+        if f not in self.staged:
+            self.staging[f] = self._trailer_pose(f, gh)
+            return self._stage(f, lead, f"{f} stages behind {gh}")
+        parked = self.waiting(gh) and (lead == gh or lead in self.confirmed)
+        if not (parked and self.waiting(f)):
+            return []
+        self.assigned.add(f)
+        self.restaged.discard(f)
+        return [Action("assign", module=f, task="dock", leader=lead, rank=self.rank[f]),
+                Action("event", event="assigned", text=f"{f} docks to {lead} (part of {gh})",
+                       data={"follower": f, "leader": lead})]
+
     def _stage(self, f: str, lead: str, what: str) -> list[Action]:
         """Send ``f`` to its staging pose (for ``lead``)."""
         self.staged.add(f)
         pose = self.staging[f]
+        self.sent[f] = pose
         return [Action("assign", module=f, task="stage", leader=lead, pose=pose,
                        rank=self.rank[f]),
                 Action("event", event="assigned",

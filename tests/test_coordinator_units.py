@@ -412,3 +412,76 @@ def test_a_docking_follower_without_headway_is_sent_back_to_its_staging_pose():
         moving = {"m1": state("m1", q["m1"], step=k),
                   "m2": state("m2", np.array([x, 0.0, 0.0, 0.0]), "docking", step=k)}
         assert assigns(b2.step(k, k * period, moving)) == []
+
+
+def test_parallel_in_parts_builds_the_last_part_behind_its_first_which_then_docks_towing_it():
+    """Seven modules in two parts: m1 (head) ← m2 ← m3 ← m4, and m5 ← m6 ← m7 built at the
+    same time behind m5, which waits on the chain's line part_gap behind its slot; once m4
+    stands, m5 docks to it towing m6 and m7 (task follow)."""
+    ids = [f"m{i}" for i in range(1, 8)]
+    c = config([{"id": m, "x": -1.2 * i, "y": 0.0} for i, m in enumerate(ids)],
+               assembly={"strategy": "parallel", "parts": 2})
+    b = ChainBuilder(c, ids)
+    assert b.part_starts() == [4] and b.trailers("m5") == ["m6", "m7"]
+    assert b.part_head("m6") == "m5" and b.part_head("m4") is None
+    q = q0s(c)
+    first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    sent = {a.module: np.array(a.pose) for a in first if a.kind == "assign" and a.task == "stage"}
+    assert {"m3", "m4", "m5", "m6", "m7"} <= set(sent)
+    slot5 = np.asarray(b.slots["m5"])
+    heading = np.array([np.cos(slot5[2]), np.sin(slot5[2])])
+    d = sent["m5"][:2] - slot5[:2]
+    gap = c.assembly.part_gap
+    assert d @ heading == pytest.approx(-gap) and abs(cross(heading, d)) < 1e-9  # on the line
+    assert sent["m5"][2] == pytest.approx(slot5[2])
+    # m6 stages for its slot behind m5 as m5 stands there: the slot moved back by part_gap
+    back, side = c.assembly.staging.back, c.assembly.staging.side
+    d6 = sent["m6"][:2] - (np.asarray(b.slots["m6"][:2]) - gap * heading)
+    assert d6 @ heading == pytest.approx(-back) and abs(cross(heading, d6)) == pytest.approx(side)
+    # m5 and m6 wait: m6 docks to m5 though m5's leader m4 does not stand yet
+    at = {m: np.array([*sent[m], 0.0]) for m in sent}
+    waiting = {m: state(m, at.get(m, q[m]), "waiting" if m in at else "holding", step=1)
+               for m in ids}
+    assert ("m6", "dock", "m5") in assigns(b.step(1, 0.05, waiting))
+    # m6 docked behind m5 (confirmed on the truth), m7 waits: it docks to m6
+    q6 = np.array([*docking_target(at["m5"], c.robot, c.robot), 0.0])
+    waiting["m6"] = state("m6", q6, "docked", "m5", step=2)
+    waiting = {m: s.model_copy(update={"step": 2, "sim_time": 0.1}) for m, s in waiting.items()}
+    out = b.step(2, 0.1, waiting)
+    assert ("m7", "dock", "m6") in assigns(out) and ("m6", "m5") in b.links
+    assert not b.stationary("m6")  # docked, but not to the head yet
+    # m2, m3, m4 dock in their slots one after another (m7 behind m6 meanwhile); once m4
+    # stands, m5 docks to it, towing m6 and m7
+    q7 = np.array([*docking_target(q6, c.robot, c.robot), 0.0])
+    now = {"m1": q["m1"], "m5": at["m5"], "m6": q6, "m7": q7}
+    phase = {"m1": ("holding", None), "m5": ("waiting", None), "m6": ("docked", "m5"),
+             "m7": ("docked", "m6")}
+    for m in ("m2", "m3", "m4"):
+        now.setdefault(m, at.get(m, q[m]))
+        phase.setdefault(m, ("waiting", None))
+    lead_q, out = q["m1"], []
+    for k, (m, lead) in enumerate((("m2", "m1"), ("m3", "m2"), ("m4", "m3")), 3):
+        lead_q = np.array([*docking_target(lead_q, c.robot, c.robot), 0.0])
+        now[m], phase[m] = lead_q, ("docked", lead)
+        out = b.step(k, k * 0.05, {x: state(x, now[x], phase[x][0], phase[x][1], step=k)
+                                   for x in ids})
+        assert (m, lead) in b.links
+    assert assigns(out) == [("m5", "dock", "m4"), ("m6", "follow", "m5"), ("m7", "follow", "m6")]
+    assert any(a.kind == "event" and "towing m6, m7" in a.text for a in out)
+
+
+def test_parts_auto_gives_one_part_per_eight_followers_and_only_in_parallel():
+    def parts(n: int, **assembly: object) -> int:
+        c = config([{"id": f"m{i}", "x": -1.2 * i, "y": 0.0} for i in range(n)],
+                   assembly={"strategy": "parallel", **assembly})
+        return c.assembly.parts_for(n)
+
+    assert [parts(n) for n in (3, 8, 9, 10, 16, 17, 18, 32)] == [1, 1, 1, 2, 2, 2, 3, 4]
+    assert parts(16, parts=3) == 3
+    seq = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}])
+    assert seq.assembly.parts_for(2) == 1  # sequential: one at a time, one part
+    with pytest.raises(ValueError, match="parts 2 needs strategy parallel"):
+        config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}],
+               assembly={"strategy": "sequential", "parts": 2})
+    with pytest.raises(ValueError):
+        parts(16, parts=9)

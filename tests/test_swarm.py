@@ -352,6 +352,34 @@ def test_parallel_eight_with_a_crossing_assemble_without_contact(tmp_path, swarm
     assert segments_cross(start["m2"], slot2[:2], start["m3"], stage3[:2])
 
 
+def test_eight_in_two_parts_build_the_second_behind_its_first_then_tow_it_in(tmp_path,
+                                                                              swarm_run):
+    """The crossing's eight in two parts: m1 ← … ← m5 from the head, m6 ← m7 ← m8 at the same
+    time behind m6 waiting on the chain's line; then m6 docks to m5 towing m7 and m8."""
+    path = crossing_config(tmp_path)
+    cfg = yaml.safe_load(path.read_text())
+    cfg["assembly"]["parts"] = 2
+    path.write_text(yaml.safe_dump(cfg))
+    code, summary, err = finish(swarm_run(path, tmp_path / "run"))
+    assert code == 0, err
+    assert summary["assembled"] and summary["chain"] == [f"m{i}" for i in range(1, 9)]
+    assert summary["collisions"] == [] and summary["clean"] is True
+    docked = {d["follower"]: d["sim_time"] for d in summary["docks"]}
+    # the second part was built before its first module docked, towing it
+    assert docked["m7"] < docked["m6"] and docked["m8"] < docked["m6"]
+    assert docked["m5"] < docked["m6"]
+    log = (tmp_path / "run" / "logs" / "coordinator.log").read_text()
+    assert "m6 docks to m5, towing m7, m8" in log
+    # towed, they moved with it: m8's P travelled about part_gap between the two docks
+    import pyarrow.parquet as pq
+
+    rows = [r for r in pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pylist()
+            if r["module"] == "m8"]
+    at = {round(r["sim_time"], 2): (r["x"], r["y"]) for r in rows}
+    before, after = at[round(docked["m8"], 2)], at[round(docked["m6"], 2)]
+    assert math.dist(before, after) == pytest.approx(1.4, abs=0.1)
+
+
 def segments_cross(a0: Any, a1: Any, b0: Any, b1: Any) -> bool:
     """Whether the segments a0–a1 and b0–b1 (2-D points) cross."""
     def side(p: Any, q: Any, r: Any) -> float:
