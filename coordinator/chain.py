@@ -667,7 +667,7 @@ class ChainBuilder:
         its staging pose; sent to dock to ``lead`` (``gh`` or the trailer before it) once it
         waits there and ``lead`` stands behind the waiting ``gh``."""
         if gh not in self.sent or gh in self.assigned:
-            return []  # (its head docks now: the rest dock once it is in the chain)
+            return []  # (its part's first docks now: the rest dock once it stands)
         if f not in self.staged:
             self.staging[f] = self._trailer_pose(f, gh)
             return self._stage(f, lead, f"{f} stages behind {gh}")

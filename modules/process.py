@@ -265,7 +265,6 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
             task = robot.assignment.task if robot.assignment is not None else None
             driving, towed = task == "drive", task == "follow"
             robot.train = train_behind(module_id, cache.newest)
-            robot.towing = any(st.docked_to == module_id for st in cache.newest.values())
             follows.follow(robot.docked_to if driving or towed else None)
             follows.drain(dropped)  # (others' chains drive too: let theirs go every step)
             if (driving or towed) and robot.docked_to is not None:

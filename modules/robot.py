@@ -182,10 +182,9 @@ class RobotSide:
         self.follow_steps = 0
         """steps towed since the follow task came (0: the first is next — its leader sets off
         in it)"""
-        self.towing = False
-        """a module is latched behind it (the process sets it from the swarm's states)"""
         self.train: set[str] = set()
-        """the modules latched behind it, all the way down (its filter leaves them out)"""
+        """the modules latched behind it, all the way down (its filter leaves them out; the
+        process sets it from the swarm's states each step)"""
         self.backout = 0
         """undocking: the steps of backing out left"""
         self.backout_speed = 0.0
@@ -193,6 +192,11 @@ class RobotSide:
         self.notes: list[str] = []
         """what the robot side decided that a log should tell (detours), taken by
         :meth:`take_notes`"""
+
+    @property
+    def towing(self) -> bool:
+        """A module is latched behind it (:attr:`train`, which the process sets)."""
+        return bool(self.train)
 
     def set_order(self, order: list[str]) -> None:
         """The chain plan (head first), from the coordinator's chain message: the priorities
