@@ -513,8 +513,10 @@ def split_links(links: set[tuple[str, str]], at: list[str]) -> set[tuple[str, st
     return {(f, lead) for f, lead in links if f not in behind}
 
 
-PART_SIZE = 8
+PART_SIZE = 4
 """Followers per part of a parallel assembly with ``assembly.parts: auto``."""
+PARTS_MAX = 8
+"""The most parts a chain is built in (the last part's first waits this many part gaps back)."""
 
 
 class AssemblySettings(_Strict):
@@ -525,7 +527,7 @@ class AssemblySettings(_Strict):
         if self.strategy != "parallel":
             return 1
         if self.parts == "auto":
-            return max(1, -(-(n - 1) // PART_SIZE))
+            return min(PARTS_MAX, max(1, -(-(n - 1) // PART_SIZE)))
         return self.parts
 
     @model_validator(mode="after")
@@ -546,15 +548,16 @@ class AssemblySettings(_Strict):
     )
     staging: StagingSettings = Field(default_factory=StagingSettings,
                                      description="where a follower waits before it docks")
-    parts: Annotated[int, Field(ge=1, le=8)] | Literal["auto"] = Field(
+    parts: Annotated[int, Field(ge=1, le=PARTS_MAX)] | Literal["auto"] = Field(
         "auto", description="parallel: the chain is built in this many parts at once; the "
                             "first from the head, each other one behind its first module, "
                             "which waits on the chain's line (the n-th part n x part_gap behind "
-                            "its slot), then docks towing it; auto: one part per "
-                            f"{PART_SIZE} followers begun (1: the chain grows from the head "
-                            "alone)"
+                            "its slot), then docks towing it — to the part ahead of it as soon "
+                            "as that one waits complete, or to the chain; auto: one part per "
+                            f"{PART_SIZE} followers begun, at most {PARTS_MAX} (1: the chain "
+                            "grows from the head alone)"
     )
-    part_gap: float = Field(1.4, gt=0, le=5, description="how far behind its slot a part's "
+    part_gap: float = Field(1.0, gt=0, le=5, description="how far behind its slot a part's "
                                                          "first module waits [m]")
 
 

@@ -21,9 +21,12 @@ cut into parts, the first the largest. The first part grows from the head as abo
 part's first module waits on the chain's line, n × ``assembly.part_gap`` behind its slot (for
 the n-th part after the first); its part's other modules (its trailers) stage and dock behind it
 as behind a chain's tail (:meth:`ChainBuilder._trailer_pose`), though it does not stand in the
-chain yet. Once the module ahead of it stands, the part's first docks, straight in along the
-line, towing the trailers docked behind it (task ``follow``); after :data:`PART_WAIT` it goes
-with those that have docked, and the rest dock once it stands.
+chain yet. Once the module ahead of it stands — in the chain, or as the tail of the part ahead,
+complete and waiting (:meth:`ChainBuilder.stands_parked`): one part_gap ahead either way — the
+part's first docks, straight in along the line, towing every module docked behind it (task
+``follow``); a train does not set off while another docks into it. So the parts join from the
+back while the chain grows at the front. After :data:`PART_WAIT` a part's first goes with those
+of its part that have docked, and the rest dock once it stands in the chain.
 
 Losses (:meth:`ChainBuilder.lose`, when the coordinator gives a gone module up). Its body stays
 where it last stood, an obstacle for the contact check as for the others' avoidance. A module
@@ -195,6 +198,20 @@ class ChainBuilder:
         if self.parts < 2:
             return module == self.head or module in self.confirmed
         return module == self.head or module in self.assembled_chain()
+
+    def stands_parked(self, module: str) -> bool:
+        """``module`` stands as the tail of a waiting train: linked (confirmed all the way)
+        behind a part's first module that waits at its pose, not sent to dock yet — a later
+        part's first may dock to it there (the train does not set off while one docks into
+        it, :meth:`_towed`)."""
+        if self.parts < 2 or module in self.gone or module in self.lost:
+            return False
+        i = self.order.index(module)
+        while i > 0 and self.order[i] in self.confirmed:
+            i -= 1
+        root = self.order[i]
+        return (i > 0 and i in self.part_starts() and root not in self.assigned
+                and root not in self.gone and self.waiting(root))
 
     def part_starts(self) -> list[int]:
         """Chain indices of the parts' first modules after the first part (which starts at the
@@ -623,9 +640,9 @@ class ChainBuilder:
                 actions.extend(self._stage(f, lead, f"{f} stages"))
                 if not self.parallel:
                     actions.extend(self._make_way(f))
-            elif self.stationary(lead) and (f not in self.staged or self.waiting(f)
-                                            or (f not in self.restaged
-                                                and self.behind_slot(f))):
+            elif (self.stationary(lead) or (bool(train) and self.stands_parked(lead))) and (
+                    f not in self.staged or self.waiting(f)
+                    or (f not in self.restaged and self.behind_slot(f))):
                 towed = self._towed(f, train, t)
                 if towed is None:
                     continue  # its part is still docking behind it
@@ -645,22 +662,25 @@ class ChainBuilder:
         return actions
 
     def _towed(self, f: str, train: list[str], t: float) -> list[str] | None:
-        """A part's first module ``f``, waiting with its leader standing: the modules of its part it
-        tows when it docks now — all of them once they have docked behind it, or after
-        :data:`PART_WAIT` those that have (the others then dock once it is in the chain) —
-        or None: wait (one is docking behind it now)."""
+        """A part's first module ``f``, waiting with its leader standing: the modules it tows
+        when it docks now — every module docked behind it (its part, and parts that docked
+        to its part's tail) once its part has, or after :data:`PART_WAIT` those that have (the
+        others then dock once it is in the chain) — or None: wait (one is docking into its
+        train now, or its part is not complete)."""
         if not train:
             return []
         since = self.part_ready.setdefault(f, t)
         behind: list[str] = []
-        for m in train:
+        for m in self.order[self.order.index(f) + 1:]:  # its part, and parts docked behind it
             if m not in self.confirmed:
                 break
             behind.append(m)
-        if len(behind) == len(train):
+        after = self.order[self.order.index(f) + 1 + len(behind):]
+        if after and after[0] in self.assigned and after[0] not in self.confirmed:
+            return None  # one docks into its train now
+        if len(behind) >= len(train):
             return behind
-        docking = any(m in self.assigned and m not in self.confirmed for m in train)
-        return behind if t - since >= PART_WAIT and not docking else None
+        return behind if t - since >= PART_WAIT else None
 
     def _trailer_step(self, f: str, lead: str, gh: str) -> list[Action]:
         """Trailer ``f`` of the part ``gh`` leads: staged behind ``gh`` once that one was sent to

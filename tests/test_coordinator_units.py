@@ -470,13 +470,14 @@ def test_parallel_in_parts_builds_the_last_part_behind_its_first_which_then_dock
     assert any(a.kind == "event" and "towing m6, m7" in a.text for a in out)
 
 
-def test_parts_auto_gives_one_part_per_eight_followers_and_only_in_parallel():
+def test_parts_auto_gives_one_part_per_four_followers_at_most_eight_and_only_in_parallel():
     def parts(n: int, **assembly: object) -> int:
         c = config([{"id": f"m{i}", "x": -1.2 * i, "y": 0.0} for i in range(n)],
                    assembly={"strategy": "parallel", **assembly})
         return c.assembly.parts_for(n)
 
-    assert [parts(n) for n in (3, 8, 9, 10, 16, 17, 18, 32)] == [1, 1, 1, 2, 2, 2, 3, 4]
+    assert [parts(n) for n in (3, 5, 6, 9, 10, 16, 17, 18, 32, 33, 64)] == [
+        1, 1, 2, 2, 3, 4, 4, 5, 8, 8, 8]
     assert parts(16, parts=3) == 3
     seq = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}])
     assert seq.assembly.parts_for(2) == 1  # sequential: one at a time, one part
@@ -485,3 +486,53 @@ def test_parts_auto_gives_one_part_per_eight_followers_and_only_in_parallel():
                assembly={"strategy": "sequential", "parts": 2})
     with pytest.raises(ValueError):
         parts(16, parts=9)
+
+
+def test_a_part_docks_to_the_waiting_part_ahead_of_it_which_then_docks_towing_both():
+    """Ten modules in three parts: m1 (head) ← m2 ← m3 ← m4, m5 ← m6 ← m7, m8 ← m9 ← m10. The
+    last part, complete, docks to the second where it waits (m8 to m7, towing m9 and m10); the
+    second does not set off while that docking lasts, and then docks to m4 towing all five."""
+    ids = [f"m{i}" for i in range(1, 11)]
+    c = config([{"id": m, "x": -1.2 * i, "y": 0.0} for i, m in enumerate(ids)],
+               assembly={"strategy": "parallel", "parts": 3})
+    b = ChainBuilder(c, ids)
+    assert b.part_starts() == [4, 7] and b.trailers("m8") == ["m9", "m10"]
+    b.start_linked([("m6", "m5"), ("m7", "m6"), ("m9", "m8"), ("m10", "m9")])
+    q = q0s(c)
+    first = b.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    sent = {a.module: np.array([*a.pose, 0.0]) for a in first
+            if a.kind == "assign" and a.task == "stage"}
+    assert {"m5", "m8"} <= set(sent)
+    now = dict(q)
+    for lead, f in (("m5", "m6"), ("m6", "m7"), ("m8", "m9"), ("m9", "m10")):
+        now[lead] = sent.get(lead, now[lead])
+        now[f] = np.array([*docking_target(now[lead], c.robot, c.robot), 0.0])
+    docked = {"m6": "m5", "m7": "m6", "m9": "m8", "m10": "m9"}
+
+    def states(k: int, phases: dict[str, str]) -> dict[str, ModuleState]:
+        return {m: state(m, now[m], phases.get(m, "docked" if m in docked else "waiting"),
+                         docked.get(m), step=k) for m in ids}
+
+    # m8's part waits behind m5's, which waits too: m8 docks to m7 towing m9, m10 (m4 is not
+    # docked yet, so m5 may not go); not before m5 waits at its pose
+    assert ("m8", "dock", "m7") not in assigns(b.step(1, 0.05, states(1, {"m5": "staging"})))
+    assert not b.stands_parked("m7") and not b.stands_parked("m4")  # m5 on its way; m4 free
+    out = b.step(2, 0.1, states(2, {}))
+    assert assigns(out)[:3] == [("m8", "dock", "m7"), ("m9", "follow", "m8"),
+                                ("m10", "follow", "m9")]
+    assert not any(m == "m5" for m, _, _ in assigns(out))
+    # m2, m3, m4 dock in their slots meanwhile; with m8 still on its way in, m5 stays
+    lead_q = q["m1"]
+    for k, (m, lead) in enumerate((("m2", "m1"), ("m3", "m2"), ("m4", "m3")), 3):
+        b.assigned.add(m)  # (sent to dock: the parallel rules are tested above)
+        lead_q = np.array([*docking_target(lead_q, c.robot, c.robot), 0.0])
+        now[m], docked[m] = lead_q, lead
+        out = b.step(k, k * 0.05, states(k, {"m8": "docking"}))
+        assert (m, lead) in b.links
+    assert b.stationary("m4") and not any(m == "m5" for m, _, _ in assigns(out))
+    # m8 latches behind m7: now m5 docks to m4 towing every module behind it
+    now["m8"], docked["m8"] = np.array([*docking_target(now["m7"], c.robot, c.robot), 0.0]), "m7"
+    out = b.step(6, 0.3, states(6, {}))
+    assert ("m8", "m7") in b.links and not b.stands_parked("m1")
+    assert assigns(out) == [("m5", "dock", "m4")] + [
+        (m, "follow", f"m{int(m[1:]) - 1}") for m in ("m6", "m7", "m8", "m9", "m10")]

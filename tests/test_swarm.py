@@ -25,7 +25,7 @@ import pytest
 import yaml
 
 from artpark_core.kinematics import rear_heading
-from artpark_protocol.config import load_config
+from artpark_protocol.config import SwarmConfig, load_config
 from coordinator.chain import ChainBuilder
 
 RUN_TIMEOUT = 120.0
@@ -377,7 +377,8 @@ def test_eight_in_two_parts_build_the_second_behind_its_first_then_tow_it_in(tmp
             if r["module"] == "m8"]
     at = {round(r["sim_time"], 2): (r["x"], r["y"]) for r in rows}
     before, after = at[round(docked["m8"], 2)], at[round(docked["m6"], 2)]
-    assert math.dist(before, after) == pytest.approx(1.4, abs=0.1)
+    gap = SwarmConfig.model_validate(cfg).assembly.part_gap
+    assert math.dist(before, after) == pytest.approx(gap, abs=0.1)
 
 
 def segments_cross(a0: Any, a1: Any, b0: Any, b1: Any) -> bool:
