@@ -228,6 +228,13 @@ def body_boxes_local(params: RobotParams) -> tuple[np.ndarray, np.ndarray]:
     return front_local, rear_local
 
 
+def body_reach(params: RobotParams) -> float:
+    """[m] the radius about P of a circle that holds both bodies at any body angle φ: the
+    front box's corners lie nearer; the rear box's farthest corner is at most l1 +
+    √((l2 + overhang)² + (width/2)²) from P (J is l1 behind P, the corner that far from J)."""
+    return params.l1 + math.hypot(params.l2 + params.overhang, params.width / 2)
+
+
 def outlines(q: np.ndarray, params: RobotParams) -> tuple[np.ndarray, np.ndarray]:
     """Corners of the front and rear body boxes in the world, each (4, 2) (closed by the caller).
 

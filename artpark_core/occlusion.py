@@ -70,3 +70,20 @@ def hidden_beacons(camera: np.ndarray, beacons: np.ndarray, occluders: np.ndarra
     parallel_inside = np.where(rate == 0, room > 0, True).all(axis=-1)
     crosses = (np.maximum(lo, 0.0) < np.minimum(hi, 1.0)) & parallel_inside
     return crosses.any(axis=-1)
+
+
+def near_sight_lines(camera: np.ndarray, beacons: np.ndarray, centres: np.ndarray,
+                     radii: np.ndarray) -> np.ndarray:
+    """Which discs (``centres`` (K, 2), ``radii`` (K,)) come within their radius of some sight
+    line camera (2,) → beacon (``beacons`` (M, 2)): (K,) bool. An occluder held in a disc that
+    is False cannot hide any of these beacons (its outline keeps away from every segment), so
+    :func:`hidden_beacons` may leave it out: a broad phase before the exact test."""
+    a = np.asarray(camera, dtype=float)
+    d = np.asarray(beacons, dtype=float) - a  # (M, 2)
+    w = np.asarray(centres, dtype=float).reshape(-1, 2) - a  # (K, 2)
+    dd = np.einsum("md,md->m", d, d)  # (M,)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(dd > 0, (w @ d.T) / dd, 0.0), 0.0, 1.0)  # (K, M)
+    gap = w[:, None, :] - t[..., None] * d[None]  # centre − nearest point of each segment
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    return (np.einsum("kmd,kmd->km", gap, gap) <= (r * r)[:, None]).any(axis=1)

@@ -12,8 +12,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from artpark_core.contact import TOUCH, boxes
-from artpark_core.kinematics import beacons_world, docking_target
-from artpark_core.occlusion import hidden_beacons
+from artpark_core.kinematics import beacons_world, body_reach, docking_target
+from artpark_core.occlusion import hidden_beacons, near_sight_lines
 from artpark_core.robot import RobotParams
 
 P = RobotParams()
@@ -138,3 +138,52 @@ def test_agrees_with_sampled_points_on_the_sight_line(camera, beacon, rects) -> 
     assume(deepest > TOUCH or deepest + step / 2 + 1e-12 < TOUCH)
     got = hidden_beacons(a, b[None], np.array([rect(*r) for r in rects]))
     assert got.tolist() == [deepest > TOUCH]
+
+
+@given(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi))
+def test_both_bodies_lie_within_body_reach_of_p_at_any_body_angle(psi, phi):
+    p = RobotParams()
+    q = np.array([[0.3, -0.2, psi, phi]])
+    corners = boxes(q, p).reshape(-1, 2)
+    far = float(np.max(np.hypot(corners[:, 0] - 0.3, corners[:, 1] + 0.2)))
+    assert far <= body_reach(p) + 1e-12
+    assert body_reach(p) <= p.l1 + p.l2 + p.overhang + p.width / 2  # and not absurdly loose
+
+
+def test_near_sight_lines_matches_a_brute_force_distance_to_the_segments():
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 1.0, 4001)
+    checked = 0
+    for _ in range(300):
+        camera = rng.uniform(-2, 2, 2)
+        beacons = rng.uniform(-2, 2, (3, 2))
+        centres = rng.uniform(-3, 3, (5, 2))
+        radii = rng.uniform(0.05, 1.0, 5)
+        pts = camera + t[:, None, None] * (beacons - camera)[None]  # (T, M, 2)
+        d = np.hypot(*(pts[None] - centres[:, None, None, :]).transpose(3, 0, 1, 2))
+        least = d.reshape(5, -1).min(axis=1)
+        clear = np.abs(least - radii) > 2e-3  # the sampling is finer than this
+        got = near_sight_lines(camera, beacons, centres, radii)
+        assert np.array_equal(got[clear], (least <= radii)[clear])
+        checked += int(clear.sum())
+    assert checked > 1000
+
+
+def test_leaving_out_the_bodies_far_from_every_sight_line_hides_the_same_beacons():
+    p = RobotParams()
+    rng = np.random.default_rng(11)
+    hidden_any = pruned = 0
+    for _ in range(400):
+        leader = np.array([0.0, 0.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5)])
+        camera = docking_target(leader, p, p)[:2] + rng.uniform([-2.0, -1.0], [-0.2, 1.0])
+        beacons = beacons_world(leader, p)
+        others = np.column_stack([rng.uniform(-3, 1, 8), rng.uniform(-2, 2, 8),
+                                  rng.uniform(-np.pi, np.pi, 8), rng.uniform(-1, 1, 8)])
+        every = hidden_beacons(camera, beacons, boxes(others, p).reshape(-1, 4, 2))
+        near = near_sight_lines(camera, beacons, others[:, :2], np.full(8, body_reach(p)))
+        some = hidden_beacons(camera, beacons, boxes(others[near], p).reshape(-1, 4, 2))
+        assert np.array_equal(every, some)
+        hidden_any += int(every.any())
+        pruned += int((~near).sum())
+    assert hidden_any > 20  # the scenes do hide beacons: the check is not vacuous
+    assert pruned > 400  # and the broad phase does leave bodies out
