@@ -166,6 +166,8 @@ class ChainBuilder:
         self.splitting: dict[str, str] = {}
         """docked followers sent to undock (→ their leaders), the chain to be planned anew once
         every one of them stands free (:meth:`_split`)"""
+        self.split_keep: list[str] | None = None
+        """the chain a split keeps (the rest planned again behind it); None: all planned anew"""
 
     # -------------------------------------------------------------------------------------
 
@@ -355,6 +357,8 @@ class ChainBuilder:
             for group in (self.assigned, self.staged, self.restaged):
                 group.discard(f)
             self.approach.pop(f, None)
+            self.sent.pop(f, None)
+            self.part_ready.pop(f, None)
         return moved
 
     def _staging_moved(self, old: Mapping[str, Sequence[float]], f: str) -> bool:
@@ -419,17 +423,22 @@ class ChainBuilder:
                 best = (cost, cand)
         return None if best is None else best[1]
 
-    def _split(self, t: float, cause: str, module: str, tail: str) -> list[Action]:
+    def _split(self, t: float, cause: str, module: str, tail: str | None,
+               keep: list[str] | None = None) -> list[Action]:
         """The slot behind the docked ``tail`` is blocked by a lost body, and a chain of the
         modules alive with clear slots exists: every docked follower is sent to undock (the
         latch opens, it stands free); once all stand free (:meth:`step`), the chain is planned
-        anew over every module alive (:meth:`_plan_anew`)."""
-        self.splitting = {f: lead for f, lead in self.links}
+        anew over every module alive (:meth:`_plan_anew`). With ``keep`` (the chain, head
+        first): only the links behind it are split — the trains of parts not in the chain yet,
+        when one of theirs is lost — and the rest is planned again behind it."""
+        self.split_keep = keep
+        self.splitting = {f: lead for f, lead in self.links if keep is None or f not in keep}
         self.replans.append(ReplanRecord(sim_time=t, cause=cause, module=module,
                                          order=self.order))
+        why = (f"the slot behind {tail} is blocked by a lost module; the chain splits"
+               if keep is None else "the parts not in the chain yet split")
         actions = [Action("event", event="replan",
-                          text=f"chain planned again ({cause} {module}): the slot behind {tail} "
-                               f"is blocked by a lost module; the chain splits "
+                          text=f"chain planned again ({cause} {module}): {why} "
                                f"({', '.join(self.splitting)} undock) to be planned anew",
                           data={"cause": cause, "module": module, "order": self.order,
                                 "moved": [], "split": list(self.splitting)})]
@@ -453,6 +462,10 @@ class ChainBuilder:
         if self.splitting:
             return []
         alive = [m for m in self._ids if m not in self.lost]
+        keep, self.split_keep = self.split_keep, None
+        if keep is not None:
+            return self._replan(keep, [m for m in self.order if m not in keep and m in alive],
+                                t, "split", self.head)
         order = self._plan_anew(alive)
         if order is None:  # the world changed meanwhile: grow behind the old head again
             return self._replan([self.head], [m for m in alive if m != self.head], t, "split",
@@ -481,6 +494,12 @@ class ChainBuilder:
         """Give ``module`` up (gone and not back in time): plan around it (module docstring)."""
         self.gone.add(module)
         self.lost.add(module)
+        chain = self.assembled_chain()
+        if module in self.order and module not in chain and any(
+                f not in chain for f, _ in self.links):
+            # parts being built: their trains cannot be planned around module by module, nor
+            # towed with a lost one in them
+            return self._split(t, cause, module, None, keep=chain)
         if module not in self.order or module == self.head or module in self.confirmed:
             return [Action("event", event="replan",
                            text=f"{module} lost ({cause}); it stays in the chain as a passive "

@@ -536,3 +536,32 @@ def test_a_part_docks_to_the_waiting_part_ahead_of_it_which_then_docks_towing_bo
     assert ("m8", "m7") in b.links and not b.stands_parked("m1")
     assert assigns(out) == [("m5", "dock", "m4")] + [
         (m, "follow", f"m{int(m[1:]) - 1}") for m in ("m6", "m7", "m8", "m9", "m10")]
+
+
+def test_a_module_lost_while_parts_are_built_splits_their_trains_and_plans_the_rest_behind():
+    """m5 leads the second of three parts, m6 and m7 docked behind it, m9 and m10 behind m8;
+    m2 stands docked to the head. m5 is lost: the trains of the parts (not the chain m1 ← m2)
+    undock, and once they stand free the rest is planned again behind m2, without m5."""
+    ids = [f"m{i}" for i in range(1, 11)]
+    c = config([{"id": m, "x": -1.2 * i, "y": 0.0} for i, m in enumerate(ids)],
+               assembly={"strategy": "parallel", "parts": 3})
+    b = ChainBuilder(c, ids)
+    b.start_linked([("m2", "m1"), ("m6", "m5"), ("m7", "m6"), ("m9", "m8"), ("m10", "m9")])
+    q = q0s(c)
+    b.step(0, 0.0, {m: state(m, q[m]) for m in q})
+    out = b.lose("m5", 1.0, "left")
+    assert sorted(assigns(out)) == sorted([("m6", "undock", "m5"), ("m7", "undock", "m6"),
+                                           ("m9", "undock", "m8"), ("m10", "undock", "m9")])
+    assert b.links == [("m2", "m1"), ("m6", "m5"), ("m7", "m6"), ("m9", "m8"), ("m10", "m9")]
+    # m6 still latched: nothing planned yet
+    docked = {"m2": "m1", "m6": "m5"}
+    assert b.step(1, 0.05, {m: state(m, q[m], "docked" if m in docked else "idle",
+                                     docked.get(m), step=1)
+                            for m in ids if m != "m5"}) == []
+    out = b.step(2, 0.1, {m: state(m, q[m], "docked" if m == "m2" else "idle",
+                                    "m1" if m == "m2" else None, step=2)
+                          for m in ids if m != "m5"})
+    replan = [a for a in out if a.kind == "event" and a.event == "replan"]
+    assert replan and b.order[:2] == ["m1", "m2"] and "m5" not in b.order
+    assert sorted(b.order) == sorted(m for m in ids if m != "m5")
+    assert b.links == [("m2", "m1")]
