@@ -659,7 +659,8 @@ class ChainBuilder:
                 actions.extend(self._stage(f, lead, f"{f} stages"))
                 if not self.parallel:
                     actions.extend(self._make_way(f))
-            elif (self.stationary(lead) or (bool(train) and self.stands_parked(lead))) and (
+            elif (self.stationary(lead) or (self.order.index(f) in self.part_starts()
+                                             and self.stands_parked(lead))) and (
                     f not in self.staged or self.waiting(f)
                     or (f not in self.restaged and self.behind_slot(f))):
                 towed = self._towed(f, train, t)

@@ -304,6 +304,27 @@ def test_without_avoidance_driving_through_an_idle_module_is_a_collision(tmp_pat
     assert "/world/collisions" in entities
 
 
+def test_sixteen_as_users_run_them_join_their_parts_from_the_back(tmp_path, swarm_run):
+    """configs/16mod.yaml as users run it: four parts; the fourth docks to the third's tail
+    while the third still waits on the line, and the third then docks towing both; the chain
+    assembles without contact."""
+    path, cfg = shipped_config(tmp_path, "16mod.yaml")
+    code, summary, err = finish(swarm_run(path, tmp_path / "run"))
+    assert code == 0, err
+    assert summary["assembled"] and summary["clean"] is True and summary["collisions"] == []
+    config = load_config(path)
+    builder = ChainBuilder(config, summary["chain"])
+    starts = [summary["chain"][j] for j in builder.part_starts()]
+    assert len(starts) == 3  # four parts
+    docked = {d["follower"]: d["sim_time"] for d in summary["docks"]}
+    third, fourth = starts[1], starts[2]
+    # the fourth part's first docked before the third's first did: to a waiting train
+    assert docked[fourth] < docked[third]
+    log = (tmp_path / "run" / "logs" / "coordinator.log").read_text()
+    towing = [line for line in log.splitlines() if f"assigned: {third} docks to" in line]
+    assert towing and all(m in towing[0] for m in builder.trailers(fourth) + [fourth])
+
+
 def crossing_config(tmp_path: Path) -> Path:
     """Eight modules, parallel assembly, the chain's order given so that the straight paths of
     m2 (from the upper left to its slot behind the head) and m3 (from above the head to its
