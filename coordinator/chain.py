@@ -37,8 +37,10 @@ their places, those behind it (and the one heading for it) are planned again, le
 from where they are (:func:`coordinator.assembly.plan_rest`), and only those whose leader or
 slot changed are assigned again. A lost module that comes back (:meth:`ChainBuilder.rejoin`)
 takes its place again if it still has one, else joins the re-plan of every module not yet
-docked. The chain is complete when every link of the plan is confirmed: every module still
-alive is then in one chain.
+docked. With parts being built, a module lost anywhere but in the chain splits the parts'
+trains first (their docked followers undock, :meth:`ChainBuilder._split` with ``keep``), and
+once they stand free the rest is planned again behind the chain. The chain is complete when
+every link of the plan is confirmed: every module still alive is then in one chain.
 
 Every step it also checks the bodies of all modules (their latest truth) for contact
 (:mod:`artpark_core.contact`; the allowed pairs are the followers sent to dock, or docked, with
