@@ -499,8 +499,8 @@ class ChainBuilder:
         chain = self.assembled_chain()
         if module in self.order and module not in chain and any(
                 f not in chain for f, _ in self.links):
-            # parts being built: their trains cannot be planned around module by module, nor
-            # towed with a lost one in them
+            # trains off the chain (parts being built) cannot be planned around module by
+            # module, nor towed with a lost one in them
             return self._split(t, cause, module, None, keep=chain)
         if module not in self.order or module == self.head or module in self.confirmed:
             return [Action("event", event="replan",
@@ -693,12 +693,13 @@ class ChainBuilder:
             return []
         since = self.part_ready.setdefault(f, t)
         behind: list[str] = []
-        for m in self.order[self.order.index(f) + 1:]:  # its part, and parts docked behind it
+        rest = self.order[self.order.index(f) + 1:]
+        for m in rest:  # its part, and parts docked behind it
             if m not in self.confirmed:
                 break
             behind.append(m)
-        after = self.order[self.order.index(f) + 1 + len(behind):]
-        if after and after[0] in self.assigned and after[0] not in self.confirmed:
+        nxt = rest[len(behind)] if len(behind) < len(rest) else None
+        if nxt is not None and nxt in self.assigned:
             return None  # one docks into its train now
         if len(behind) >= len(train):
             return behind

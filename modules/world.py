@@ -84,7 +84,8 @@ class WorldSide:
         self.loc_rng = module_rng(config.sim.seed, config.index_of(module_id), 1)
         self._engage = False
         """the last command stopped the module and asked to engage the latch"""
-        self._reaches: dict[str, float] = {}
+        self._reach = {m: body_reach(config.robot_for(m)) for m in config.module_ids}
+        """how far from its P each module's bodies may reach [m]"""
 
     @property
     def q(self) -> np.ndarray:
@@ -169,20 +170,13 @@ class WorldSide:
         states = np.array([np.asarray(others[m], dtype=float) for m in ids])  # (K, 4)
         beacons = beacons_world(leader_q, lp)
         near = near_sight_lines(q[:2], beacons, states[:, :2],
-                                np.array([self._reach(m) for m in ids]) + TOUCH)
+                                np.array([self._reach[m] for m in ids]) + TOUCH)
         if not near.any():
             return b  # (no body comes near a sight line: the exact test would hide nothing)
         keep = np.flatnonzero(near)
         bodies = boxes(states[keep], [self.config.robot_for(ids[i]) for i in keep])
         hidden = hidden_beacons(q[:2], beacons, bodies.reshape(-1, 4, 2))
         return np.where(hidden, np.nan, b) if hidden.any() else b
-
-    def _reach(self, module: str) -> float:
-        """[m] how far from its P module ``module``'s bodies may reach (cached per module)."""
-        r = self._reaches.get(module)
-        if r is None:
-            r = self._reaches[module] = body_reach(self.config.robot_for(module))
-        return r
 
     def coupler_angle(self, leader_q: np.ndarray) -> float:
         """The pin encoder: β = the leader's rear heading − this module's heading [rad],
