@@ -214,8 +214,12 @@ class ChainBuilder:
         while i > 0 and self.order[i] in self.confirmed:
             i -= 1
         root = self.order[i]
-        return (i > 0 and i in self.part_starts() and root not in self.assigned
-                and root not in self.gone and self.waiting(root))
+        return (self.leads_part(root) and root not in self.assigned and root not in self.gone
+                and self.waiting(root))
+
+    def leads_part(self, module: str) -> bool:
+        """``module`` is the first module of a part after the first (:meth:`part_starts`)."""
+        return module in self.leader_of and self.order.index(module) in self.part_starts()
 
     def part_starts(self) -> list[int]:
         """Chain indices of the parts' first modules after the first part (which starts at the
@@ -661,8 +665,7 @@ class ChainBuilder:
                 actions.extend(self._stage(f, lead, f"{f} stages"))
                 if not self.parallel:
                     actions.extend(self._make_way(f))
-            elif (self.stationary(lead) or (self.order.index(f) in self.part_starts()
-                                             and self.stands_parked(lead))) and (
+            elif (self.stationary(lead) or (self.leads_part(f) and self.stands_parked(lead))) and (
                     f not in self.staged or self.waiting(f)
                     or (f not in self.restaged and self.behind_slot(f))):
                 towed = self._towed(f, train, t)
