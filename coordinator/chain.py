@@ -7,8 +7,8 @@ reports ``docked`` and the truth agrees: its P at the leader's docking target fr
 follower's tolerance (position and heading, DESIGN §4). The chain is complete when every link
 is confirmed. With ``assembly.strategy: parallel`` every follower is first sent to its staging
 pose near its slot at once (:func:`coordinator.assembly.staging_poses`) — but the head's own
-follower, whose leader stands from the start, docks at once if it starts behind its slot
-(:meth:`ChainBuilder.behind_line`) — and sent to dock when its
+follower, whose leader stands from the start, docks at once if it starts behind its slot,
+not far off the chain's line (:meth:`ChainBuilder.behind_line`) — and sent to dock when its
 leader stands and it waits at its staging pose (phase ``waiting``) or is already in the band
 behind its slot heading along it (:meth:`ChainBuilder.behind_slot`): the approach then starts
 behind the slot, clear of the others' corridors. ``sequential`` does the same one follower
@@ -93,6 +93,11 @@ PART_WAIT = 20.0
 behind it; then it docks towing those that have."""
 STAGING_MOVED = 0.01
 """[m] a staging pose that moved farther than this in a new plan is sent again."""
+AT_ONCE_ANGLE = math.radians(70.0)
+"""[rad] the farthest off the chain's line, seen from its slot, that the head's follower may
+start and still dock at once (:meth:`ChainBuilder.behind_line`). Measured on the bench's
+16-module scatters: from 59° (``configs/5mod.yaml``) and 66° it docks as fast as after
+staging or faster; from 80° (3.3 m across, 0.6 m behind) it took 82 s against 45 s staged."""
 RELEASE_GAP = 0.05
 """[m] a follower whose leader a re-plan changed may touch its old leader (it was coupling to
 it) until their couplers are this far apart."""
@@ -301,14 +306,17 @@ class ChainBuilder:
         return s is not None and s.phase == "waiting"
 
     def behind_line(self, module: str) -> bool:
-        """``module`` stands behind its slot (anywhere across): a follower whose leader already
-        stands may dock from there at once; one in front of its slot would have to drive round
-        its leader, so it stages first."""
+        """``module`` stands behind its slot, within :data:`AT_ONCE_ANGLE` of the chain's line: a
+        follower whose leader already stands may dock from there at once. One in front of its
+        slot would have to drive round its leader, and one far out to the side would come in
+        alongside the chain; both stage first."""
         s, slot = self.last.get(module), self.slots.get(module)
         if s is None or slot is None:
             return False
-        along = math.cos(slot[2]) * (s.q[0] - slot[0]) + math.sin(slot[2]) * (s.q[1] - slot[1])
-        return along <= -0.3
+        c, si = math.cos(slot[2]), math.sin(slot[2])
+        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
+        along, across = c * dx + si * dy, -si * dx + c * dy
+        return along <= -0.3 and abs(across) <= -along * math.tan(AT_ONCE_ANGLE)
 
     def in_lane(self, module: str) -> bool:
         """``module`` stands behind its slot and no farther across than its staging pose's

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from artpark_protocol.checks import Bounds
 from artpark_protocol.config import StagingSettings, SwarmConfig
 from artpark_protocol.messages import ModuleState, Rejected
 from coordinator.assembly import chain_travel, plan_chain, staging_poses
-from coordinator.chain import ChainBuilder
+from coordinator.chain import AT_ONCE_ANGLE, ChainBuilder
 from coordinator.gate import StateGate
 
 # ---------------------------------------------------------------------------------------------
@@ -129,6 +130,30 @@ def test_sequential_stages_a_follower_from_across_and_sends_idle_modules_out_of_
 
 def cross(a: np.ndarray, b: np.ndarray) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
+
+
+def test_the_heads_follower_docks_at_once_only_from_behind_its_slot_near_the_line():
+    """Behind its slot and within AT_ONCE_ANGLE of the chain's line it comes straight in;
+    farther out to the side, or ahead of its slot, it stages first."""
+    def first_task(dx: float, dy: float) -> str:
+        c0 = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -2, "y": 0}])
+        slot = ChainBuilder(c0, ["m1", "m2"]).slots["m2"]
+        assert slot[1:] == pytest.approx([0.0, 0.0])  # the chain's line is the x axis
+        c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": slot[0] + dx, "y": dy}],
+                   assembly={"strategy": "parallel"})
+        b = ChainBuilder(c, ["m1", "m2"])
+        q = q0s(c)
+        return {m: task for m, task, _ in assigns(b.step(0, 0.0, {m: state(m, q[m])
+                                                                   for m in q}))}["m2"]
+
+    edge = math.tan(AT_ONCE_ANGLE)
+    assert first_task(-1.0, 0.0) == "dock"  # straight behind
+    assert first_task(-1.0, 0.95 * edge) == "dock"
+    assert first_task(-1.0, -0.95 * edge) == "dock"
+    assert first_task(-1.0, 1.05 * edge) == "stage"  # too far across
+    assert first_task(-0.5, -1.05 * 0.5 * edge) == "stage"
+    assert first_task(0.5, 0.0) == "stage"  # ahead of its slot
+    assert first_task(-0.2, 0.0) == "stage"  # not yet behind it
 
 
 def test_parallel_sends_every_follower_at_once_and_docks_each_behind_a_standing_leader():
