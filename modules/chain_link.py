@@ -25,22 +25,32 @@ FIFO = 256
 class ChainFollower:
     """The leader's motion messages (``follow``), by step. It listens to every module's motion
     from the start — a subscription declared only once the drive begins would miss the first
-    messages while the hub learns of it — and keeps its leader's."""
+    messages while the hub learns of it — and keeps its leader's: only those ring the loop's
+    bell, and only those are decoded and checked (the others are let go by their key)."""
 
     def __init__(self, session: Any, keys: KeySpace, bounds: Bounds, bell: Doorbell) -> None:
         import zenoh
 
         self.bounds = bounds
         self.bell = bell
+        self.keys = keys
         self.leader: str | None = None
+        self._key: str | None = None
+        """the leader's motion key (None: no leader)"""
         self._sub = session.declare_subscriber(keys.motions, zenoh.handlers.FifoChannel(FIFO))
-        session.declare_subscriber(keys.motions, bell.ring)
+        session.declare_subscriber(keys.motions, self._ring)
         self._got: dict[int, Motion] = {}
+
+    def _ring(self, sample: Any) -> None:
+        """(zenoh's callback thread) Wake the loop for the leader's motion only."""
+        if self._key is not None and str(sample.key_expr) == self._key:
+            self.bell.ring()
 
     def follow(self, leader: str | None) -> None:
         """Keep ``leader``'s messages from now on (None: no one's)."""
         if leader != self.leader:
             self.leader, self._got = leader, {}
+            self._key = None if leader is None else self.keys.motion(leader)
 
     def wait(self, step: int, timeout: float, stop: StopFlag,
              dropped: Callable[[str, ValueError], None]) -> Motion | None:
@@ -62,9 +72,11 @@ class ChainFollower:
     def drain(self, dropped: Callable[[str, ValueError], None]) -> None:
         """Take the queued messages (the leader's kept, the others' let go)."""
         while (sample := self._sub.try_recv()) is not None:
-            if self.leader is None:
+            if self._key is None:
                 continue
             key = str(sample.key_expr)
+            if key != self._key:
+                continue
             try:
                 msg = checked(key, sample.payload.to_bytes(), self.bounds)
             except ValueError as exc:
