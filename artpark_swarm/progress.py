@@ -183,16 +183,20 @@ class Listener:
         self.keys = KeySpace(config.swarm)
         self.session = open_session(config.zenoh.model_copy(
             update={"mode": "client", "credentials": credentials}))
-        self.chatter = self.session.declare_subscriber(self.keys.all,
-                                                       zenoh.handlers.RingChannel(self.RING))
         self.events = self.session.declare_subscriber(self.keys.coordinator_event,
                                                       zenoh.handlers.FifoChannel(1 << 14))
+        # what the table shows, not the clock or the chains' motions: the coordinator's word,
+        # the modules' states, telemetry and events
+        self.chatter = [self.session.declare_subscriber(key, zenoh.handlers.RingChannel(self.RING))
+                        for key in (self.keys.coordinator_all, self.keys.states,
+                                    self.keys.telemetries, self.keys.module_events)]
         self.token = self.session.liveliness().declare_token(self.keys.alive(LAUNCHER))
 
     def drain(self, progress: Progress, limit: int = 2000) -> list[str]:
         """Feed what arrived to ``progress``: the lines worth printing."""
         lines: list[str] = []
-        for sub, skip_events in ((self.events, False), (self.chatter, True)):
+        subs = [(self.events, False)] + [(sub, True) for sub in self.chatter]
+        for sub, skip_events in subs:
             for _ in range(limit):
                 s = sub.try_recv()
                 if s is None:
@@ -207,6 +211,7 @@ class Listener:
 
     def close(self) -> None:
         self.token.undeclare()
-        self.chatter.undeclare()
+        for sub in self.chatter:
+            sub.undeclare()
         self.events.undeclare()
         self.session.close()
