@@ -63,7 +63,7 @@ def hidden_beacons(camera: np.ndarray, beacons: np.ndarray, occluders: np.ndarra
     start = np.einsum("ked,ked->ke", n, a - r)  # n·(camera − c): (K, 4)
     rate = np.einsum("ked,md->mke", n, b - a)  # n·(beacon − camera): (M, K, 4)
     room = -tol - start[None]  # inside the shrunk half-plane ⇔ t·rate < room
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # ±inf compare right
         ratio = room / rate
     lo = np.where(rate < 0, ratio, -np.inf).max(axis=-1)  # (M, K)
     hi = np.where(rate > 0, ratio, np.inf).min(axis=-1)
