@@ -415,3 +415,60 @@ def test_a_staging_module_detours_past_a_body_standing_in_its_way(blocker: list[
     assert reached is not None and reached < 25.0
     assert touching == 0
 
+
+
+def test_a_follower_wakes_for_and_keeps_its_leaders_motion_only():
+    """Real zenoh on loopback: the hub's ChainFollower hears every module's motion key, but its
+    bell rings, and its queue keeps, only the leader's; with no leader nothing rings."""
+    import socket
+    import time
+
+    from artpark_protocol.config import ZenohSettings
+    from artpark_protocol.keys import KeySpace
+    from artpark_protocol.messages import Motion, encode
+    from artpark_protocol.runtime import Doorbell, StopFlag
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import ChainFollower
+
+    c = SwarmConfig.model_validate({
+        "swarm": "s", "controller": {"name": "docking"},
+        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0},
+                    {"id": "m3", "x": -2, "y": 0}]})
+    bounds, keys = checks.Bounds.of(c), KeySpace("s")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+
+    def motion(m: str, step: int) -> bytes:
+        q = c.module(m).q0()
+        return encode(Motion(swarm="s", module=m, step=step, sim_time=step * 0.05,
+                             q=[float(x) for x in q], rear=[0.1, 0.0]))
+
+    drops: list[str] = []
+    with open_session(z, hub=True) as hub, open_session(z) as client:
+        bell = Doorbell()
+        follower = ChainFollower(hub, keys, bounds, bell)
+        pubs = {m: client.declare_publisher(keys.motion(m)) for m in ("m1", "m2")}
+        follower.follow("m1")
+        deadline = time.monotonic() + 10.0
+        while not bell.wait(0.05):  # until the client knows of the hub's subscriptions
+            assert time.monotonic() < deadline, "no ring within 10 s"
+            pubs["m1"].put(motion("m1", 1))
+        got = follower.wait(1, 5.0, StopFlag(), lambda key, exc: drops.append(key))
+        assert got is not None and got.module == "m1" and got.step == 1
+        follower.drain(lambda key, exc: drops.append(key))
+        bell.wait(0.0)
+        for step in (2, 3, 4):
+            pubs["m2"].put(motion("m2", step))  # another module's: no ring, not kept
+        assert not bell.wait(0.5)
+        pubs["m1"].put(motion("m1", 5))
+        assert bell.wait(5.0)
+        got = follower.wait(5, 5.0, StopFlag(), lambda key, exc: drops.append(key))
+        assert got is not None and got.module == "m1"
+        assert follower.wait(3, 0.2, StopFlag(), lambda key, exc: drops.append(key)) is None
+        follower.follow(None)
+        bell.wait(0.0)
+        pubs["m1"].put(motion("m1", 6))
+        assert not bell.wait(0.5)
+    assert drops == []
