@@ -45,6 +45,47 @@ def render(table: object) -> str:
 # progress
 
 
+def test_the_launcher_listens_to_what_its_table_shows_and_not_to_the_clock():
+    """Real zenoh on loopback: garbage on a state key reaches the launcher (a drop), garbage on
+    the clock or a motion key does not (the hub forwards it nothing there); a state updates
+    its row."""
+    import socket
+    import time
+
+    from artpark_protocol.config import ZenohSettings
+    from artpark_protocol.keys import KeySpace
+    from artpark_protocol.messages import ModuleState, encode
+    from artpark_protocol.transport import open_session
+    from artpark_swarm.progress import Listener
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    cfg = CONFIG.model_copy(update={"zenoh": ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])})
+    keys, p = KeySpace("s"), Progress(cfg)
+    with open_session(cfg.zenoh, hub=True) as hub:
+        listener = Listener(cfg, None)
+        try:
+            state = encode(ModuleState(**h("m1", 3), q=[0.0, 0.0, 0.0, 0.0], phase="holding"))
+            deadline = time.monotonic() + 10.0
+            while p.rows["m1"].phase != "holding":  # until the hub knows its subscriptions
+                assert time.monotonic() < deadline, "no state within 10 s"
+                hub.put(keys.state("m1"), state)
+                time.sleep(0.02)
+                listener.drain(p)
+            for key in (keys.clock, keys.motion("m2"), keys.state("m2")):
+                hub.put(key, b"{not json")
+            deadline = time.monotonic() + 10.0
+            while not p.drops.kinds:
+                assert time.monotonic() < deadline, "the state key's garbage never came"
+                time.sleep(0.02)
+                listener.drain(p)
+        finally:
+            listener.close()
+    # the clock's and the motion's garbage went first: had they come, they came before it
+    assert sum(p.drops.kinds.values()) == 1  # the state key's only
+
+
 def test_progress_takes_only_payloads_that_make_sense():
     from artpark_protocol.keys import KeySpace
     from artpark_protocol.messages import encode
