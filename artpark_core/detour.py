@@ -50,10 +50,6 @@ via-point, the module standing there straight, would put its covers within
 ``DEFAULT_MARGIN`` of another neighbour's is not taken; neither free → no detour (the plain
 back-off goes on).
 
-**Again** (``repeat``). A detour past a blocker that the last one past it did not get past
-would meet the same hold: the r-th repeat puts the via-point :data:`VIA_MARGIN` × 2^r beyond
-the blocker (r at most :data:`MAX_WIDEN`) and, every other time, tries the other side first.
-
 Pure numpy, no I/O. Poses: [x, y, heading]; states [x, y, ψ, φ].
 """
 
@@ -86,8 +82,6 @@ AHEAD_CONE = math.radians(60.0)
 VIA_MARGIN = 0.15
 """[m] the via-point's clearance beyond both covering radii and the blocker's extent: three
 times the filter's margin, so that the filter lets the module pass at speed."""
-MAX_WIDEN = 3
-"""a repeated detour's margin grows at most to VIA_MARGIN × 2^MAX_WIDEN (1.2 m)."""
 
 
 class Stillness:
@@ -195,28 +189,23 @@ def via_is_free(via: np.ndarray, params: RobotParams, others: np.ndarray,
 
 def choose_via(q: np.ndarray, params: RobotParams, blocker: int, others: np.ndarray,
                others_params: Sequence[RobotParams], goal: np.ndarray | None = None,
-               reverse: bool = False, margin: float = VIA_MARGIN, repeat: int = 0
-               ) -> np.ndarray | None:
+               reverse: bool = False, margin: float = VIA_MARGIN) -> np.ndarray | None:
     """The via-point past neighbour ``blocker`` (an index into ``others`` (K, 4)) for the
     module at ``q`` (4,) driving forward (or in ``reverse``) for ``goal`` (2,) (None:
-    unknown): the free side nearer the goal, else the side its travel leans to — the ``repeat``-th
-    repeat past the same blocker farther out, and every other time the other side first
-    (module doc); None when the blocker is not in the way or neither side is free."""
+    unknown): the free side nearer the goal, else the side its travel leans to (module doc);
+    None when the blocker is not in the way or neither side is free."""
     others = np.asarray(others, dtype=float).reshape(-1, 4)
     qb, pb = others[blocker], others_params[blocker]
     t, n = detour_line(q, params, qb, pb)
     travel = travel_direction(q, reverse)
     if float(travel @ t) < math.cos(AHEAD_CONE):
         return None
-    margin *= 2.0 ** min(repeat, MAX_WIDEN)
     vias = {s: via_point(q, params, qb, pb, s, reverse, margin) for s in (1.0, -1.0)}
     if goal is not None:
         g = np.asarray(goal, dtype=float)[:2]
         sides = sorted(vias, key=lambda s: float(np.hypot(*(vias[s][:2] - g))))
     else:
         sides = [1.0, -1.0] if float(n @ travel) >= 0 else [-1.0, 1.0]
-    if repeat % 2 == 1:
-        sides = sides[::-1]
     for s in sides:
         if via_is_free(vias[s], params, others, others_params):
             return vias[s]

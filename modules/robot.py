@@ -31,8 +31,7 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    or after :data:`DETOUR_TIME`, it takes its task up again with a fresh plan (a new
    controller state and, docking, a new arrival check; the estimator kept tracking the
    leader's beacons throughout). The phase stays ``docking`` or ``staging``: the coordinator
-   sees the same task. A detour past a body that the last one past it (in this task) did not
-   get past goes farther out, and every other time on the other side first (``repeat``).
+   sees the same task.
 
 6. undocking (a split): the latch opens and it backs straight out, on odometry, as far as
    the coordinator said, with the safety filter off (the way back is the chain's line);
@@ -166,8 +165,6 @@ class RobotSide:
         """how long each sensed neighbour has stood still"""
         self.detour: Detour | None = None
         """the detour under way (None: none)"""
-        self.detour_repeats: dict[str, int] = {}
-        """per blocker, the detours past it in this task since the last that got past"""
         self.drive: DrivePhase | None = None
         """the drive under way (task ``drive``)"""
         self.driven = 0.0
@@ -246,7 +243,6 @@ class RobotSide:
         if old is not None and (old.task, old.leader, old.pose) == (a.task, a.leader, a.pose):
             return []  # (the same task again: a pose sent anew is a new task)
         self.detour = None  # a new task: plans anew
-        self.detour_repeats = {}
         events = [Event(swarm=self.config.swarm, module=self.id, step=a.step,
                         sim_time=a.sim_time, kind="assigned",
                         text=f"{a.task} {a.leader or ''}".strip(),
@@ -561,12 +557,10 @@ class RobotSide:
                 or (self.phase == "docking" and m == self.leader)
                 or not self.stillness.standing(m)):
             return
-        repeat = self.detour_repeats.get(m, 0)
         via = choose_via(q, self.params, k, others, robots, self._goal(ids, others, robots),
-                         reverse, repeat=repeat)
+                         reverse)
         if via is None:
             return
-        self.detour_repeats[m] = repeat + 1
         line, _ = detour_line(q, self.params, others[k], robots[k])
         self.avoider.retreat_straight()  # room to turn toward the via-point
         controller = make_controller(self.config.controller.name, self.params,
@@ -606,8 +600,6 @@ class RobotSide:
         """Back to the task, with a fresh plan."""
         assert self.detour is not None
         self.notes.append(f"detour past {self.detour.blocker} over: {why}")
-        if why == "past":
-            self.detour_repeats.pop(self.detour.blocker, None)
         self.detour = None
         if self.controller is not None:
             self.controller.reset(None)

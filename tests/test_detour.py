@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from artpark_core.avoidance import cover, cover_centres
 from artpark_core.detour import (
     LEAD,
-    MAX_WIDEN,
     STAND_TIME,
     VIA_MARGIN,
     Stillness,
@@ -104,23 +103,6 @@ def test_the_side_nearer_the_goal_is_taken_unless_it_is_occupied() -> None:
     # and bodies on both sides: no detour
     both = np.array([*crowd, [right[0] + 0.1, right[1], 0.0, 0.0]])
     assert choose_via(ME, P, 0, both, [P, P, P], goal=np.array([2.0, 1.0])) is None
-
-
-def test_a_repeated_detour_goes_farther_out_and_every_other_time_on_the_other_side() -> None:
-    """The same hold would meet the same detour: repeat r puts the via-point VIA_MARGIN x 2^r
-    out (up to MAX_WIDEN), odd repeats take the other side first."""
-    others, goal = AHEAD[None], np.array([2.0, 1.0])
-    vias = [choose_via(ME, P, 0, others, [P], goal=goal, repeat=r) for r in range(6)]
-    assert all(v is not None for v in vias)
-    sides = [float(np.sign(v[1])) for v in vias]
-    assert sides == [1.0, -1.0, 1.0, -1.0, 1.0, -1.0]  # the goal's side first, then the other
-    _, n = detour_line(ME, P, AHEAD, P)
-    centre = cover_centres(AHEAD, P).mean(axis=0)
-    out = [abs(float(n @ (v[:2] - centre))) for v in vias]  # across the line to the blocker
-    widen = [VIA_MARGIN * 2 ** min(r, MAX_WIDEN) for r in range(6)]
-    for r in range(2, 6):  # the same side two repeats apart: farther by the margin's growth
-        assert out[r] - out[r - 2] == pytest.approx(widen[r] - widen[r - 2])
-    assert out[5] == pytest.approx(out[3])  # no farther than MAX_WIDEN
 
 
 def test_without_a_goal_the_side_the_travel_leans_to() -> None:
