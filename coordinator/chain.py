@@ -305,17 +305,26 @@ class ChainBuilder:
         s = self.last.get(module)
         return s is not None and s.phase == "waiting"
 
+    def _off_slot(self, module: str) -> tuple[float, float, float] | None:
+        """Where ``module`` stands seen from its slot: (along the slot's heading, across it,
+        heading off the slot's, wrapped) [m, m, rad]; None without a state or a slot."""
+        s, slot = self.last.get(module), self.slots.get(module)
+        if s is None or slot is None:
+            return None
+        c, si = math.cos(slot[2]), math.sin(slot[2])
+        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
+        return (c * dx + si * dy, -si * dx + c * dy,
+                math.remainder(s.q[2] - slot[2], math.tau))
+
     def behind_line(self, module: str) -> bool:
         """``module`` stands behind its slot, within :data:`AT_ONCE_ANGLE` of the chain's line: a
         follower whose leader already stands may dock from there at once. One in front of its
         slot would have to drive round its leader, and one far out to the side would come in
         alongside the chain; both stage first."""
-        s, slot = self.last.get(module), self.slots.get(module)
-        if s is None or slot is None:
+        off = self._off_slot(module)
+        if off is None:
             return False
-        c, si = math.cos(slot[2]), math.sin(slot[2])
-        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
-        along, across = c * dx + si * dy, -si * dx + c * dy
+        along, across, _ = off
         return along <= -0.3 and abs(across) <= -along * math.tan(AT_ONCE_ANGLE)
 
     def in_lane(self, module: str) -> bool:
@@ -323,26 +332,20 @@ class ChainBuilder:
         band: from there the docking controller comes straight in (a sequential follower
         farther out stages first — sent to dock from metres across, it would come alongside
         the chain and be held there)."""
-        s, slot = self.last.get(module), self.slots.get(module)
-        if s is None or slot is None:
+        off = self._off_slot(module)
+        if off is None:
             return False
-        c, si = math.cos(slot[2]), math.sin(slot[2])
-        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
-        return (c * dx + si * dy <= -0.3
-                and abs(-si * dx + c * dy) <= self.config.assembly.staging.side + 0.15)
+        along, across, _ = off
+        return along <= -0.3 and abs(across) <= self.config.assembly.staging.side + 0.15
 
     def behind_slot(self, module: str) -> bool:
         """``module`` (staging) is already where its approach may start: in the band behind its
         slot that holds its staging pose, heading within 60° of the slot's heading."""
-        s = self.last.get(module)
-        slot = self.slots.get(module)
-        if s is None or slot is None:
+        off = self._off_slot(module)
+        if off is None:
             return False
+        along, across, heading = off
         st = self.config.assembly.staging
-        c, si = math.cos(slot[2]), math.sin(slot[2])
-        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
-        along, across = c * dx + si * dy, -si * dx + c * dy
-        heading = math.remainder(s.q[2] - slot[2], math.tau)
         return (-(st.back + 0.3) <= along <= -0.3 and abs(across) <= st.side + 0.15
                 and abs(heading) <= math.radians(60))
 

@@ -43,7 +43,7 @@ class ChainFollower:
 
     def _ring(self, sample: Any) -> None:
         """(zenoh's callback thread) Wake the loop for the leader's motion only."""
-        if self._key is not None and str(sample.key_expr) == self._key:
+        if str(sample.key_expr) == self._key:  # (never, without a leader: the key is None)
             self.bell.ring()
 
     def follow(self, leader: str | None) -> None:
@@ -72,10 +72,8 @@ class ChainFollower:
     def drain(self, dropped: Callable[[str, ValueError], None]) -> None:
         """Take the queued messages (the leader's kept, the others' let go)."""
         while (sample := self._sub.try_recv()) is not None:
-            if self._key is None:
-                continue
             key = str(sample.key_expr)
-            if key != self._key:
+            if key != self._key:  # another module's (or no leader: the key is None)
                 continue
             try:
                 msg = checked(key, sample.payload.to_bytes(), self.bounds)
