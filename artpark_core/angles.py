@@ -15,10 +15,15 @@ TAU = 2.0 * math.pi
 
 
 def wrap(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angle(s) to (−π, π]: π − ((π − a) mod 2π). A float in, a float out."""
+    """Wrap angle(s) to (−π, π]: π − ((π − a) mod 2π). A float in, a float out.
+
+    The mod can round up to 2π itself (π − a a tiny negative number), which would give −π;
+    that end is mapped to π, so the interval holds to the last bit."""
     if isinstance(a, float | int):  # scalar fast path (the per-step loops); Python's % is np.mod
-        return math.pi - (math.pi - a) % TAU
+        w = math.pi - (math.pi - a) % TAU
+        return math.pi if w <= -math.pi else w
     w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), TAU)
+    w = np.where(w <= -np.pi, np.pi, w)
     return float(w) if np.ndim(w) == 0 else w
 
 

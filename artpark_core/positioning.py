@@ -309,7 +309,8 @@ def _heading(xy: np.ndarray, alpha: np.ndarray, b: np.ndarray) -> np.ndarray:
     # (dx + i dy)·exp(−i α) = r·exp(i(direction − α)) = r·exp(iψ)
     re = np.sum(dx * c + dy * s, axis=1)
     im = np.sum(dy * c - dx * s, axis=1)
-    return np.arctan2(im, re)
+    psi = np.arctan2(im, re)
+    return np.where(psi == -np.pi, np.pi, psi)  # atan2 rounds a heading just past π to −π
 
 
 def _heading_one(x: float, y: float, alpha: Sequence[float], pts: Points) -> float:
@@ -320,7 +321,8 @@ def _heading_one(x: float, y: float, alpha: Sequence[float], pts: Points) -> flo
         c, s = math.cos(a), math.sin(a)
         re += dx * c + dy * s
         im += dy * c - dx * s
-    return math.atan2(im, re)
+    psi = math.atan2(im, re)
+    return math.pi if psi == -math.pi else psi  # atan2 rounds a heading just past π to −π
 
 
 def _residual(poses: np.ndarray, alpha: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -607,15 +609,27 @@ def _resect_chunk(alpha: np.ndarray, lay: _ChunkLayout, work: _ChunkWork, rows: 
     w2 /= n2  # |w|² of the unit phasors
     np.multiply(lin[0:2], mu, out=tmp)
     np.subtract(lay.origin, tmp, out=rows[0:2])
-    # heading: atan2(B − P) − β_B, wrapped by ψ − 2π·ceil(ψ/2π − 1/2) into (−π, π]
-    psi, k = work.psi, work.k
-    np.arctan2(tmp[1], tmp[0], out=psi)
+    # heading: atan2(B − P) − β_B, wrapped by ψ − 2π·ceil(ψ/2π − 1/2) into (−π, π]. The
+    # direction is arctan(dy/dx), plus π where dx has its sign bit set (−0.0 too): the same
+    # angle modulo 2π, which the wrap removes, and one libm arctan (≈ 9 ns a value here)
+    # instead of arctan2 (≈ 22 ns). dx = 0 gives ±inf → ±π/2; dx = dy = 0 (P = B) fails the gates.
+    psi, k, west = work.psi, work.k, work.ok[0]
+    np.divide(tmp[1], tmp[0], out=psi)
+    np.arctan(psi, out=psi)
+    np.signbit(tmp[0], out=west)
+    np.multiply(west, math.pi, out=k)
+    psi += k
     psi -= alpha[:, 1]
     np.multiply(psi, 1.0 / TAU, out=k)
     k -= 0.5
     np.ceil(k, out=k)
     k *= TAU
-    np.subtract(psi, k, out=rows[2])
+    head = rows[2]
+    np.subtract(psi, k, out=head)
+    # within rounding of an odd multiple of π the wrap can give −π or π plus an ulp: both → π
+    np.minimum(head, math.pi, out=head)
+    np.less_equal(head, -math.pi, out=west)
+    np.copyto(head, math.pi, where=west)
     # quality: √(|w|² / (Σ/L²)), Σ/L² = sigma0 + μ·row (the factor N cancels)
     sig = work.sig
     np.multiply(mu, lin[3], out=sig)

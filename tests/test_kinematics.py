@@ -111,6 +111,18 @@ def test_wrap_range(a) -> None:
     assert abs(unwrap_to(w, a) - a) < 1e-9
 
 
+def test_wrap_maps_the_rounded_minus_pi_end_to_pi() -> None:
+    """Just past π (and at −π, 3π, −3π) the mod rounds up to 2π itself; the result is π, for
+    floats and arrays alike."""
+    past = np.nextafter(np.pi, 4.0)
+    cases = [past, -np.pi, 3 * np.pi, -3 * np.pi, np.nextafter(-np.pi, 0.0) - 2 * np.pi]
+    for a in cases:
+        w = wrap(float(a))
+        assert -np.pi < w <= np.pi, (a, w)
+    w = np.asarray(wrap(np.array(cases)))
+    assert np.all((w > -np.pi) & (w <= np.pi)), w
+
+
 @given(coords, coords, angles, coords, coords, angles)
 def test_compose_relative_round_trip(fx, fy, fa, x, y, a) -> None:
     frame, local = np.array([fx, fy, fa]), np.array([x, y, wrap(a)])

@@ -334,6 +334,25 @@ def test_vector_path_equals_scalar_path_on_a_large_batch(b: np.ndarray) -> None:
     assert rel.max() < REL_TOL and head.max() < REL_TOL
 
 
+def test_heading_where_beacon_b_lies_along_an_axis() -> None:
+    """Poses due east, west, north and south of beacon B: there the direction B − P, from which
+    the vector path takes the heading, has a component of ±0 or of a rounding's size with either
+    sign, and the direction west of B is ±π. Every heading is right, within (−π, π], for headings
+    all round the circle."""
+    bx, by = DEFAULT[1]
+    s = np.geomspace(0.3, 20.0, 40)
+    xy = np.concatenate([np.column_stack([bx + sgn * s, np.full_like(s, by)]) for sgn in (1, -1)]
+                        + [np.column_stack([np.full_like(s, bx), by + sgn * s]) for sgn in (1, -1)])
+    xy = xy[clearance(xy, DEFAULT) > CIRCLE_MARGIN]
+    psi = np.linspace(-np.pi, np.pi, 13)
+    poses = np.column_stack([np.repeat(xy, len(psi), axis=0), np.tile(psi, len(xy))])
+    est, _ = resect(bearings(poses, DEFAULT), DEFAULT)
+    assert np.all(np.isfinite(est))
+    rel, head = errors(est, poses, DEFAULT)
+    assert rel.max() < REL_TOL and head.max() < REL_TOL
+    assert np.all((est[:, 2] > -np.pi) & (est[:, 2] <= np.pi))
+
+
 def test_nan_bearings_give_nan() -> None:
     br = bearings(np.array([[-1.0, 0.0, 0.0], [-2.0, 0.5, 1.0]]), DEFAULT)
     br[1, 2] = np.nan
