@@ -303,6 +303,8 @@ class StagingSettings(_Strict):
     toe_deg: float = Field(25.0, ge=0, le=60, description="turned towards the chain's line "
                                                          "[deg]")
     reached: float = Field(0.05, gt=0, le=1, description="close enough to the staging pose [m]")
+    reached_deg: float = Field(30.0, gt=0, le=180, description="and turned to within this of "
+                                                               "its heading [deg]")
 
 
 MAX_SCATTER_AREA = 1000.0

@@ -251,6 +251,7 @@ class RobotSide:
             self.controller = make_controller(self.config.controller.name, self.params,
                                               self.config.controller.gains)
             self.controller.reset(None)
+            self.controller.beyond_free = False  # the leader's body stands beyond the slot
             self.arrival = Arrival(self.params.tolerance, self.period)
             self.estimator = None
             if self.beacon_feedback:
@@ -451,7 +452,9 @@ class RobotSide:
             u = self._drive_detour(readings, view)
             if u is not None:
                 return u
-        if (math.hypot(local[0], local[1]) <= self.config.assembly.staging.reached
+        st = self.config.assembly.staging
+        if (math.hypot(local[0], local[1]) <= st.reached
+                and abs(math.remainder(local[2], math.tau)) <= math.radians(st.reached_deg)
                 and self.avoider.backoff_left <= 0):
             self.phase = "waiting"
             return np.zeros(2)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from artpark_core.closed_loop import simulate
 from artpark_core.controllers import make_controller
 from artpark_core.controllers.docking import DockingController, mirror_state, unmirror_command
-from artpark_core.kinematics import from_polar, rear_frame
+from artpark_core.kinematics import from_polar, rear_frame, to_polar
 from artpark_core.montecarlo import PHI_OK_DEG, RunSpec, random_starts, run_start, summarize
 from artpark_core.planning.dubins import DUBINS_WORDS, dubins_paths, dubins_segments
 from artpark_core.plant import rk4_step
@@ -74,6 +74,35 @@ def test_reverses_where_that_is_shorter():
     assert tr.time_to_dock is not None
     assert tr.time_to_dock < 1.5 * 3.0 / PARAMS.limits.v_max
     assert_docked_straight(tr)
+
+
+BESIDE = [np.array([x, y, psi, 0.0]) for x in (-0.3, -0.93, -1.56) for y in (-2.0, -1.5, 1.5, 2.0)
+          for psi in np.linspace(-PI, PI, 12, endpoint=False)]
+"""Starts behind the target's line and out to the side, every heading (target frame)."""
+
+
+def test_with_a_body_beyond_the_target_it_docks_forward_from_behind():
+    """Where reversing in is the shorter way (the front then comes from beyond the target, x > 0,
+    through where a leader's body stands), ``beyond_free = False`` docks forward instead: from
+    every such start in the sweep it docks straight, and P never comes within 0.5 m of the
+    docking line beyond the target; with the floor free it reverses in from there."""
+    ctrl = make_controller("docking", PARAMS)
+    starts = [s for s in BESIDE if (c := ctrl.costs(s))["reverse"] < c["forward"]]
+    assert len(starts) >= 6
+    through = 0
+    for s in starts:
+        for free in (True, False):
+            ctrl = make_controller("docking", PARAMS)
+            ctrl.beyond_free = free
+            tr = simulate(PARAMS, ctrl, to_polar(s), duration=60.0, dt=0.01, hold=True,
+                          stop_when_docked=True)
+            assert_docked_straight(tr)
+            beyond = np.any((tr.x > 0.01) & (np.abs(tr.y) < 0.5))
+            if free:
+                through += bool(beyond) and ctrl.mode == "reverse"
+            else:
+                assert ctrl.mode == "forward" and not beyond, s
+    assert through == len(starts)
 
 
 angles = st.floats(-PI, PI, allow_nan=False)

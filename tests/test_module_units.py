@@ -13,6 +13,7 @@ from artpark_core.contact import contacts
 from artpark_core.kinematics import (
     beacons_in_target,
     beacons_world,
+    compose,
     docking_target,
     state_in_frame,
 )
@@ -255,6 +256,58 @@ def test_robot_docks_with_truth_feedback_and_then_holds_still():
         assert robot.phase == "docked" and view.v == 0 and view.omega == 0
         world.integrate(u, engage=robot.engage)
     assert np.array_equal(world.q, q)
+
+
+def test_a_module_beside_its_leader_docks_from_behind_never_through_the_leader():
+    """From beside the leader, facing away from the chain's line, reversing in would be the
+    docking controller's shorter way — its front then comes in from beyond the slot, through
+    the leader's body. A dock task comes from behind: m2 docks, and its front point never comes
+    within 0.5 m of the docking line beyond the slot."""
+    params = config(TWO).robot
+    target = docking_target(np.zeros(4), params, params)  # m1 at the origin, heading +x
+    x, y, psi = compose(target, np.array([-0.54, 1.39, 1.18]))
+    c = config([TWO[0], {"id": "m2", "x": float(x), "y": float(y),
+                         "psi_deg": math.degrees(psi)}], perception={"feedback": "truth"})
+    lead = np.asarray(c.module("m1").q0())
+    world, robot = WorldSide(c, "m2"), RobotSide(c, "m2")
+    dock_m2(robot)
+    beyond = 0
+    for k in range(1600):
+        readings, _, _ = world.sense(k, k * 0.05, robot.tracking, lead)
+        u, _ = robot.step(readings)
+        world.integrate(u, engage=robot.engage)
+        local = state_in_frame(world.q, target)
+        beyond += bool(local[0] > 0.01 and abs(local[1]) < 0.5)
+        if robot.phase == "docked":
+            break
+    assert robot.phase == "docked", "did not dock within 80 s"
+    assert beyond == 0
+
+
+def test_a_module_at_its_staging_position_but_turned_away_turns_before_it_waits():
+    """Standing on its staging pose's position facing the other way, a module is not there
+    yet: it waits only once turned to within ``reached_deg`` of the pose's heading."""
+    c = config(THREE_APART, perception={"feedback": "truth"})
+    world, robot = WorldSide(c, "m2"), RobotSide(c, "m2")
+    robot.set_order(["m1", "m2", "m3"])
+    pose = [float(world.q[0]), float(world.q[1]), float(world.q[2]) + math.pi]
+    robot.assign(Assignment(swarm="s", module="coordinator", step=0, sim_time=0.0, to="m2",
+                            task="stage", leader="m1", pose=pose, rank=1))
+    others = {m: np.asarray(c.module(m).q0()) for m in ("m1", "m3")}
+    phases = []
+    for k in range(1200):
+        readings, _, _ = world.sense(k, k * 0.05, robot.tracking, None, others=others)
+        position, near = world.surroundings(others)
+        u, _ = robot.step(replace(readings, position=position, neighbours=near))
+        world.integrate(u, engage=robot.engage)
+        phases.append(robot.phase)
+        if robot.phase == "waiting":
+            break
+    assert phases[0] == "staging" and phases[-1] == "waiting", phases[-1]
+    assert len(phases) > 20  # it drove a manoeuvre first
+    off = state_in_frame(world.q, np.array(pose))
+    assert math.hypot(off[0], off[1]) <= c.assembly.staging.reached
+    assert abs(math.remainder(off[2], math.tau)) <= math.radians(c.assembly.staging.reached_deg)
 
 
 def test_the_estimator_assumes_the_configured_noise():

@@ -23,6 +23,12 @@ class Controller(ABC):
     name: ClassVar[str] = "?"
     default_gains: ClassVar[tuple[float, ...]] = ()
 
+    beyond_free: bool = True
+    """Whether the floor beyond the target (x > 0 in its frame) is free. Docking to a leader it
+    is not: the leader's body stands there, so a controller that could reach the pose from
+    that side (``docking`` reversing in) must come from behind (x < 0) instead. :meth:`reset`
+    leaves it as it is; ``paper`` ignores it."""
+
     def __init__(self, params: RobotParams, gains: Sequence[float] | None = None) -> None:
         self.params = params
         g = tuple(float(x) for x in (self.default_gains if gains is None else gains))

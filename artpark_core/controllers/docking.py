@@ -54,7 +54,9 @@ where R sits when docked, x reversed), and :func:`unmirror_command` maps its com
 along the line from the +x side, P ends at the origin with ψ = 0, body straight) is the same
 staged law run on the mirrored robot. At reset the controller estimates both path lengths
 (:func:`approach_cost`) and picks the shorter mode; it re-decides while approaching only with
-hysteresis, and never once in FINAL.
+hysteresis, and never once in FINAL. Reversing in, the robot's front comes from beyond the
+target (x > 0), where a leader's body stands when it docks to one: with ``beyond_free`` False
+(the swarm's dock tasks) it always docks forward.
 
 Every command is within the limits: a last common-factor scaling on (v, ω) (path preserved)
 and no ω that pushes φ further past φ_lim.
@@ -436,6 +438,11 @@ class DockingController(Controller):
         self._calls += 1
         if self.mode is not None and (self._mem.stage != APPROACH
                                       or self._calls % self.tuning.recheck_every):
+            return
+        if not self.beyond_free:  # reversing in comes from beyond the target: a leader's body
+            if self.mode == REVERSE:
+                self._mem = _Stage()
+            self.mode = FORWARD
             return
         c = self.costs(state)
         best = min(c, key=c.__getitem__)
