@@ -69,6 +69,9 @@ class _Strict(BaseModel):
 
 
 class FinalPose(_Strict):
+    """A module's pose at the end of a run (truth): P [m], ψ wrapped to (−π, π] (the plant's
+    heading is continuous: a module that turned about twice ends 4π from where it began), φ."""
+
     x: FloatNaN
     y: FloatNaN
     psi: FloatNaN

@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from artpark_core.angles import wrap
 from artpark_core.contact import contacts
 from artpark_core.dock import check_dock
 from artpark_core.kinematics import docking_target, front_coupler, rear_coupler, slot_poses
@@ -856,7 +857,8 @@ class ChainBuilder:
             p = self.config.robot_for(mid)
             dock = self.confirmed.get(mid)
             modules[mid] = ModuleResult(
-                final=FinalPose(x=float(q[0]), y=float(q[1]), psi=float(q[2]), phi=float(q[3])),
+                final=FinalPose(x=float(q[0]), y=float(q[1]), psi=float(wrap(float(q[2]))),
+                                phi=float(q[3])),
                 docked_to=dock.leader if dock else None,
                 dock_time=dock.sim_time if dock else None,
                 front_coupler=[float(c) for c in front_coupler(q, p)],

@@ -310,6 +310,20 @@ def test_the_result_reports_confirmed_docks_from_the_truth():
     assert gap == pytest.approx(0.001)
 
 
+def test_the_final_heading_is_wrapped_though_the_plants_is_continuous():
+    """A module that turned about twice reports its heading 4π on; the result says where it
+    points, in (−π, π]."""
+    c = config([{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}])
+    b = ChainBuilder(c, ["m1", "m2"])
+    q = q0s(c)
+    turned = q["m2"] + np.array([0.0, 0.0, 4 * math.pi - 0.5, 0.0])
+    b.step(0, 0.0, {"m1": state("m1", q["m1"]), "m2": state("m2", turned)})
+    r = b.result(1, 0.05, "timeout")
+    assert r.modules["m2"].final is not None
+    assert r.modules["m2"].final.psi == pytest.approx(float(q["m2"][2]) - 0.5)
+    assert -math.pi < r.modules["m2"].final.psi <= math.pi
+
+
 def test_a_new_contact_is_one_collision_event_and_record_until_it_ends():
     """m3 (idle, not in the chain's allowed pairs) sits on m2's path: every step it overlaps is
     contact, but only the first step of each contact spell is a collision."""
