@@ -309,8 +309,7 @@ def _heading(xy: np.ndarray, alpha: np.ndarray, b: np.ndarray) -> np.ndarray:
     # (dx + i dy)·exp(−i α) = r·exp(i(direction − α)) = r·exp(iψ)
     re = np.sum(dx * c + dy * s, axis=1)
     im = np.sum(dy * c - dx * s, axis=1)
-    psi = np.arctan2(im, re)
-    return np.where(psi == -np.pi, np.pi, psi)  # atan2 rounds a heading just past π to −π
+    return np.asarray(wrap(np.arctan2(im, re)))  # atan2 rounds a heading just past π to −π
 
 
 def _heading_one(x: float, y: float, alpha: Sequence[float], pts: Points) -> float:
@@ -321,8 +320,7 @@ def _heading_one(x: float, y: float, alpha: Sequence[float], pts: Points) -> flo
         c, s = math.cos(a), math.sin(a)
         re += dx * c + dy * s
         im += dy * c - dx * s
-    psi = math.atan2(im, re)
-    return math.pi if psi == -math.pi else psi  # atan2 rounds a heading just past π to −π
+    return float(wrap(math.atan2(im, re)))  # atan2 rounds a heading just past π to −π
 
 
 def _residual(poses: np.ndarray, alpha: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -454,7 +454,7 @@ class RobotSide:
                 return u
         st = self.config.assembly.staging
         if (math.hypot(local[0], local[1]) <= st.reached
-                and abs(math.remainder(local[2], math.tau)) <= math.radians(st.reached_deg)
+                and abs(local[2]) <= math.radians(st.reached_deg)  # (ψ' comes wrapped)
                 and self.avoider.backoff_left <= 0):
             self.phase = "waiting"
             return np.zeros(2)
