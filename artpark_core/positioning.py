@@ -309,7 +309,8 @@ def _heading(xy: np.ndarray, alpha: np.ndarray, b: np.ndarray) -> np.ndarray:
     # (dx + i dy)·exp(−i α) = r·exp(i(direction − α)) = r·exp(iψ)
     re = np.sum(dx * c + dy * s, axis=1)
     im = np.sum(dy * c - dx * s, axis=1)
-    return np.asarray(wrap(np.arctan2(im, re)))  # atan2 rounds a heading just past π to −π
+    psi = np.arctan2(im, re)  # in [−π, π]: −π (a heading just past π, rounded) → π, not wrap(),
+    return np.where(psi == -np.pi, np.pi, psi)  # whose π − mod(π − ψ) moves others by an ulp
 
 
 def _heading_one(x: float, y: float, alpha: Sequence[float], pts: Points) -> float:
@@ -320,7 +321,8 @@ def _heading_one(x: float, y: float, alpha: Sequence[float], pts: Points) -> flo
         c, s = math.cos(a), math.sin(a)
         re += dx * c + dy * s
         im += dy * c - dx * s
-    return float(wrap(math.atan2(im, re)))  # atan2 rounds a heading just past π to −π
+    psi = math.atan2(im, re)  # as in _heading: only −π needs mapping
+    return math.pi if psi == -math.pi else psi
 
 
 def _residual(poses: np.ndarray, alpha: np.ndarray, b: np.ndarray) -> np.ndarray:
