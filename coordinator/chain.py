@@ -61,7 +61,13 @@ import numpy as np
 from artpark_core.angles import wrap
 from artpark_core.contact import contacts
 from artpark_core.dock import check_dock
-from artpark_core.kinematics import docking_target, front_coupler, rear_coupler, slot_poses
+from artpark_core.kinematics import (
+    docking_target,
+    front_coupler,
+    rear_coupler,
+    relative,
+    slot_poses,
+)
 from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import (
@@ -312,10 +318,8 @@ class ChainBuilder:
         s, slot = self.last.get(module), self.slots.get(module)
         if s is None or slot is None:
             return None
-        c, si = math.cos(slot[2]), math.sin(slot[2])
-        dx, dy = s.q[0] - slot[0], s.q[1] - slot[1]
-        return (c * dx + si * dy, -si * dx + c * dy,
-                math.remainder(s.q[2] - slot[2], math.tau))
+        along, across, heading = relative(np.asarray(slot), np.asarray(s.q[:3])).tolist()
+        return along, across, heading
 
     def behind_line(self, module: str) -> bool:
         """``module`` stands behind its slot, within :data:`AT_ONCE_ANGLE` of the chain's line: a
