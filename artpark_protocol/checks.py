@@ -368,6 +368,10 @@ def _assignment(msg: Assignment, b: Bounds) -> None:
         raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with pose {msg.pose!r}")
     if msg.pose is not None:
         _world_pose(msg.pose, "staging pose", b, msg)
+    if msg.via and msg.task != "stage":
+        raise Rejected(INCONSISTENT, f"{_who(msg)}: task {msg.task} with via-points")
+    for via in msg.via:
+        _world_pose(via, "via-point", b, msg)
 
 
 def _chain(msg: Chain, b: Bounds) -> None:

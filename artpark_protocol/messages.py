@@ -304,6 +304,10 @@ class Event(Header):
     data: dict[str, Any] = Field(default_factory=dict)
 
 
+MAX_VIA = 4
+"""Via-points an assignment may carry."""
+
+
 class Assignment(Header):
     """Coordinator → module ``to``: its task, and the leader to dock to (task ``dock``) or to
     wait for (task ``stage``, with the staging ``pose`` [x, y, heading] in the world).
@@ -314,6 +318,9 @@ class Assignment(Header):
     task: Task
     leader: Id | None = None
     pose: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
+    via: Annotated[list[Annotated[list[float], Field(min_length=3, max_length=3)]],
+                   Field(max_length=MAX_VIA)] = Field(default_factory=list)
+    """stage: via-points [x, y, heading] (world) to pass, in order, on the way to ``pose``"""
     rank: int = Field(0, ge=0, le=1_000_000)
     distance: float | None = Field(None, ge=0, le=100, allow_inf_nan=False)
     """undock: how far [m] to back straight out once the latch opens (None: stand)"""

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from artpark_core.avoidance import cover, cover_centres
-from artpark_core.kinematics import slot_poses
+from artpark_core.kinematics import compose, relative, slot_poses
 from artpark_core.robot import RobotParams
 
 
@@ -258,6 +258,59 @@ def clear_staging(slots: np.ndarray, back: float, side: float, q: Mapping[str, n
                 continue
             break
     return poses
+
+
+ROUTE_SIDE = 1.0
+"""[m] a follower routed round the chain's line passes this far beside it."""
+ROUTE_WIDTH = 0.5
+"""[m] the chain's corridor: this far either side of its line, from the head's P back to a
+follower's slot — where the followers ahead of it stage, wait and dock."""
+ROUTE_CLEAR = 0.2
+"""[m] …starting this far behind the head's P (the head alone a follower passes by its detour)."""
+ROUTE_PAST = 0.8
+"""[m] the last via-point lies this far behind the staging pose (its docking controller's
+pre-dock distance), beside the line: from there the follower comes in forward."""
+ROUTE_SAMPLES = 25
+"""Points sampled on each straight leg of a route for the corridor test."""
+
+
+def _crosses(a: np.ndarray, b: np.ndarray, x_lo: float, x_hi: float) -> bool:
+    """Whether the straight leg from a to b (head frame, (2,)) enters the corridor
+    x_lo ≤ x ≤ x_hi, |y| < :data:`ROUTE_WIDTH`."""
+    f = np.linspace(0.0, 1.0, ROUTE_SAMPLES)[:, None]
+    p = a[None, :] + f * (b - a)[None, :]
+    return bool(np.any((p[:, 0] >= x_lo) & (p[:, 0] <= x_hi) & (np.abs(p[:, 1]) < ROUTE_WIDTH)))
+
+
+def route_round(start: np.ndarray, pose: np.ndarray, head: np.ndarray,
+                slot: np.ndarray) -> list[list[float]]:
+    """Via-points [x, y, heading] (world, 0–2 of them) for a follower at ``start`` (≥ 2,) on its
+    way to its staging ``pose`` (3,) behind its ``slot`` (3,), the head at ``head`` (≥ 3,).
+
+    Where the straight way from ``start`` to ``pose`` runs through the chain's corridor ahead
+    of the follower's slot (:data:`ROUTE_WIDTH` either side of the line from
+    :data:`ROUTE_CLEAR` behind the head's P back to the slot) — the followers ahead of it stage,
+    wait and dock there, and the docking controller plans without bodies — it goes round:
+    to a point :data:`ROUTE_PAST` behind its staging pose, :data:`ROUTE_SIDE` beside the line on
+    the side it starts on, and first out to that side where even that way would cross the
+    corridor (it starts in front of the head, or beside the line). Every via-point faces along
+    the chain, towards the head, as the staging pose does. None is needed where no follower's
+    slot lies ahead of its own (the head's follower)."""
+    frame = np.asarray(head, dtype=float)[:3]
+    loc = relative(frame, np.array([[*np.asarray(start, dtype=float)[:2], 0.0],
+                                    [*np.asarray(pose, dtype=float)[:2], 0.0],
+                                    [*np.asarray(slot, dtype=float)[:2], 0.0]]))
+    a, b, x_slot = loc[0, :2], loc[1, :2], float(loc[2, 0])
+    x_lo, x_hi = x_slot + 0.5 * ROUTE_WIDTH, -ROUTE_CLEAR
+    if x_lo >= x_hi or not _crosses(a, b, x_lo, x_hi):
+        return []
+    side = float(np.sign(a[1]) or np.sign(b[1]) or 1.0)
+    last = np.array([b[0] - ROUTE_PAST, side * ROUTE_SIDE])
+    vias = [last]
+    if _crosses(a, last, x_lo, x_hi):
+        vias.insert(0, np.array([a[0], side * ROUTE_SIDE]))
+    out = compose(frame, np.array([[v[0], v[1], 0.0] for v in vias]))
+    return [[float(c) for c in p] for p in out]
 
 
 def chain_travel(chain: Sequence[str], q0: Mapping[str, np.ndarray],

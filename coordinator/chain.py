@@ -87,6 +87,7 @@ from coordinator.assembly import (
     clear_staging,
     in_the_way,
     plan_rest,
+    route_round,
     staging_poses,
 )
 
@@ -119,6 +120,7 @@ class Action:
     task: Task | None = None
     leader: str | None = None
     pose: list[float] | None = None
+    via: list[list[float]] = field(default_factory=list)
     rank: int = 0
     distance: float | None = None
     speed: float | None = None
@@ -747,11 +749,18 @@ class ChainBuilder:
         self.staged.add(f)
         pose = self.staging[f]
         self.sent[f] = pose
-        return [Action("assign", module=f, task="stage", leader=lead, pose=pose,
+        where = self.where()
+        via = (route_round(where[f], np.asarray(pose), where[self.head],
+                           np.asarray(self.slots[f]))
+               if self.parallel and f in self.slots and f in where and self.head in where
+               else [])
+        return [Action("assign", module=f, task="stage", leader=lead, pose=pose, via=via,
                        rank=self.rank[f]),
                 Action("event", event="assigned",
-                       text=f"{what} at ({pose[0]:.2f}, {pose[1]:.2f}) for {lead}",
-                       data={"follower": f, "leader": lead, "task": "stage", "pose": pose})]
+                       text=f"{what} at ({pose[0]:.2f}, {pose[1]:.2f}) for {lead}"
+                       + (", round the chain's line" if via else ""),
+                       data={"follower": f, "leader": lead, "task": "stage", "pose": pose}
+                       | ({"via": via} if via else {}))]
 
     def _make_way(self, f: str) -> list[Action]:
         """Sequential: the idle modules (not sent anywhere yet) standing in ``f``'s way in — from

@@ -92,9 +92,10 @@ class Hub:
 
     def assign(self, k: int, module: str, task: Task, leader: str | None,
                pose: list[float] | None = None, rank: int = 0, distance: float | None = None,
-               speed: float | None = None, drive: int | None = None) -> None:
+               speed: float | None = None, drive: int | None = None,
+               via: list[list[float]] | None = None) -> None:
         a = Assignment(**self.header(k), to=module, task=task, leader=leader, pose=pose,
-                       rank=rank, distance=distance, speed=speed, drive=drive)
+                       via=via or [], rank=rank, distance=distance, speed=speed, drive=drive)
         self.sent[module] = a
         self.pub_assign[module].put(encode(a))
 

@@ -112,7 +112,7 @@ class Coordinator:
                 assert a.module is not None and a.task is not None
                 if a.module not in builder.gone:
                     self.hub.assign(k, a.module, a.task, a.leader, a.pose, a.rank, a.distance,
-                                    a.speed, a.drive)
+                                    a.speed, a.drive, a.via)
         for a in actions:
             if a.kind == "event":
                 self.hub.event(k, a.event, a.text, a.data)

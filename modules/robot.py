@@ -14,8 +14,11 @@ perfect pose sensor, the coupler latch) and its assignment, never the truth. Per
    (:meth:`~artpark_core.arrival.Arrival.failed`).
 
 3. while staging (parallel assembly): the controller drives to the staging pose, fed with
-   its own localisation in the staging pose's frame; close enough (``assembly.staging.reached``)
-   → phase ``waiting``, v = ω = 0, until the coordinator sends it to dock;
+   its own localisation in the staging pose's frame — first to each of the assignment's
+   via-points in turn, in its frame, passed once within :data:`VIA_REACHED` (whatever the
+   heading; the next leg starts with a fresh plan); close enough
+   (``assembly.staging.reached``) → phase ``waiting``, v = ω = 0, until the coordinator sends
+   it to dock;
 4. a moving module's command then passes the safety filter
    (:class:`artpark_core.avoidance.Avoider`) against the neighbours it senses — while docking
    from behind its leader, roughly aligned (:func:`coupling_ahead`), only its front body's
@@ -102,6 +105,8 @@ def coupling_ahead(q: np.ndarray, leader_q: np.ndarray, leader: RobotParams) -> 
     return behind and abs(math.remainder(float(q[2]) - psr, math.tau)) <= COUPLING_CONE
 
 
+VIA_REACHED = 0.25
+"""[m] a via-point on the way to a staging pose is passed once P comes this close to it."""
 DETOUR_TIME = 15.0
 """[s] a detour not past its blocker by then (driving, after the back-off) is given up: the
 task resumes."""
@@ -158,6 +163,8 @@ class RobotSide:
         """this step's command asks the latch to close (the module has arrived, stopped)"""
         self.staging: np.ndarray | None = None
         """(3,) the staging pose [x, y, heading] (world) while staging or waiting"""
+        self.route: list[np.ndarray] = []
+        """via-points (3,) still to pass on the way to the staging pose (world)"""
         self.avoider = Avoider(self.params, self.period, config.avoidance)
         self.ranks: dict[str, int] = {}
         """each module's priority (its slot in the chain plan: lower goes first)"""
@@ -240,7 +247,8 @@ class RobotSide:
         old = self.assignment
         self.assignment = a
         self.avoider.rank = a.rank
-        if old is not None and (old.task, old.leader, old.pose) == (a.task, a.leader, a.pose):
+        if old is not None and ((old.task, old.leader, old.pose, old.via)
+                                == (a.task, a.leader, a.pose, a.via)):
             return []  # (the same task again: a pose sent anew is a new task)
         self.detour = None  # a new task: plans anew
         events = [Event(swarm=self.config.swarm, module=self.id, step=a.step,
@@ -260,13 +268,14 @@ class RobotSide:
                                                 self.params, beacons, self.sigma)
                 self.estimator.reset(None)
             self.phase = "docking"
-            self.staging = None
+            self.staging, self.route = None, []
         elif a.task == "stage" and a.pose is not None:
             self.controller = make_controller(self.config.controller.name, self.params,
                                               self.config.controller.gains)
             self.controller.reset(None)
             self.estimator = None
             self.staging = np.asarray(a.pose, dtype=float)
+            self.route = [np.asarray(v, dtype=float) for v in a.via]
             self.phase = "staging"
         elif a.task == "undock":  # the latch opens: free, then it backs out (or stands)
             events = [Event(swarm=self.config.swarm, module=self.id, step=a.step,
@@ -446,12 +455,19 @@ class RobotSide:
         assert self.controller is not None and self.staging is not None
         assert readings.position is not None
         q = np.array([*readings.position, readings.phi])
-        local = state_in_frame(q, self.staging)
+        if self.route and math.dist(q[:2], self.route[0][:2]) <= VIA_REACHED:
+            self.route.pop(0)  # passed: on to the next, with a fresh plan
+            self.controller.reset(None)
+        local = state_in_frame(q, self.route[0] if self.route else self.staging)
         view.estimate = [float(x) for x in local]
         if self.detour is not None:
             u = self._drive_detour(readings, view)
             if u is not None:
                 return u
+        if self.route:
+            v, omega = self.controller.command(local)
+            view.progress = float(self.controller.progress(local))
+            return np.array([float(v), float(omega)])
         st = self.config.assembly.staging
         if (math.hypot(local[0], local[1]) <= st.reached
                 and abs(local[2]) <= math.radians(st.reached_deg)  # (ψ' comes wrapped)
@@ -544,7 +560,7 @@ class RobotSide:
         """Where the task leads, in the world, as far as the readings tell: the staging pose,
         or the docking target behind the leader as sensed (None: the leader not in range)."""
         if self.phase == "staging" and self.staging is not None:
-            return self.staging[:2]
+            return (self.route[0] if self.route else self.staging)[:2]
         if self.phase == "docking" and self.leader in ids:
             k = ids.index(self.leader)
             return docking_target(others[k], robots[k], self.params)[:2]

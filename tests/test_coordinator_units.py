@@ -14,7 +14,16 @@ from artpark_core.robot import RobotParams
 from artpark_protocol.checks import Bounds
 from artpark_protocol.config import StagingSettings, SwarmConfig
 from artpark_protocol.messages import ModuleState, Rejected
-from coordinator.assembly import chain_travel, plan_chain, staging_poses
+from coordinator.assembly import (
+    ROUTE_CLEAR,
+    ROUTE_PAST,
+    ROUTE_SIDE,
+    ROUTE_WIDTH,
+    chain_travel,
+    plan_chain,
+    route_round,
+    staging_poses,
+)
 from coordinator.chain import AT_ONCE_ANGLE, ChainBuilder
 from coordinator.gate import StateGate
 
@@ -604,3 +613,51 @@ def test_a_module_lost_while_parts_are_built_splits_their_trains_and_plans_the_r
     assert replan and b.order[:2] == ["m1", "m2"] and "m5" not in b.order
     assert sorted(b.order) == sorted(m for m in ids if m != "m5")
     assert b.links == [("m2", "m1")]
+
+
+def _enters(path: np.ndarray, head: np.ndarray, x_lo: float, x_hi: float, half: float) -> bool:
+    """Whether the polyline ``path`` (K, 2) (world), sampled every centimetre, comes within
+    ``half`` of the line behind ``head`` between x_lo and x_hi in the head's frame."""
+    pts = []
+    for a, b in itertools.pairwise(path):
+        n = max(2, int(np.hypot(*(b - a)) / 0.01))
+        pts.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+    loc = state_in_frame(np.column_stack([np.vstack(pts), np.zeros((sum(map(len, pts)), 2))]),
+                         head[:3])
+    return bool(np.any((loc[:, 0] >= x_lo) & (loc[:, 0] <= x_hi) & (np.abs(loc[:, 1]) < half)))
+
+
+@pytest.mark.parametrize("j", [1, 3, 6])
+def test_a_follower_whose_way_runs_along_the_chain_is_routed_round_it(j):
+    head = np.array([-2.0, -0.5, math.radians(170.0), 0.0])
+    p = RobotParams()
+    slots = slot_poses(head, 6, p, p)
+    slot = slots[j - 1]
+    pose = staging_poses(slots, 1.1, 0.3, math.radians(25.0))[j - 1]
+    x_slot = state_in_frame(np.array([*slot[:2], 0.0, 0.0]), head[:3])[0]
+    routed = straight = 0
+    for x, y in itertools.product(np.linspace(-6.0, 6.0, 13), np.linspace(-4.0, 4.0, 9)):
+        start = np.array([x, y])
+        if np.min(np.hypot(*(slots[:, :2] - start).T)) < 0.4 or np.hypot(*(head[:2] - start)) < 0.4:
+            continue  # (not a start: a body stands there)
+        via = route_round(start, pose, head, slot)
+        path = np.array([start, *[v[:2] for v in via], pose[:2]])
+        if j == 1:
+            assert via == []  # only the head ahead of it: its detour passes that
+            continue
+        # no leg runs through the corridor ahead of its slot (the test's own, narrower one)
+        assert not _enters(path, head, x_slot + 0.3, -ROUTE_CLEAR - 0.05, ROUTE_WIDTH - 0.05)
+        straight += not via
+        routed += bool(via)
+        if via:
+            assert _enters(np.array([start, pose[:2]]), head, x_slot + 0.25, -ROUTE_CLEAR,
+                           ROUTE_WIDTH)  # routed only where the straight way would cross
+            for v in via:  # beside the line, facing the head, as the staging pose does
+                loc = state_in_frame(np.array([*v, 0.0]), head[:3])
+                assert abs(loc[1]) == pytest.approx(ROUTE_SIDE)
+                assert v[2] == pytest.approx(head[2])
+            last = state_in_frame(np.array([*via[-1], 0.0]), head[:3])
+            at = state_in_frame(np.array([*pose, 0.0]), head[:3])
+            assert last[0] == pytest.approx(at[0] - ROUTE_PAST)
+    if j > 1:
+        assert routed > 10 and straight > 10  # the sweep has both kinds

@@ -22,7 +22,7 @@ from artpark_protocol import checks
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import Assignment, ModuleState, Rejected
 from modules.leader_state import StateCache
-from modules.robot import RobotSide
+from modules.robot import VIA_REACHED, RobotSide
 from modules.sensors import Readings
 from modules.world import WorldSide
 
@@ -467,6 +467,43 @@ def test_a_staging_module_detours_past_a_body_standing_in_its_way(blocker: list[
     assert any(n.startswith("detour past m3") for n in notes)
     assert reached is not None and reached < 25.0
     assert touching == 0
+
+
+def stage_by(via: list[list[float]], seconds: float = 60.0) -> tuple[float | None, np.ndarray]:
+    """m2 at the origin heading +x stages at (3, 0) by way of ``via`` (m1 far off): (the sim
+    time it waited at its staging pose or None, its path of P (K, 2))."""
+    c = config([{"id": "m1", "x": -3.0, "y": 3.0}, {"id": "m2", "x": 0.0, "y": 0.0}])
+    world, robot = WorldSide(c, "m2"), RobotSide(c, "m2")
+    robot.set_order(["m1", "m2"])
+    robot.assign(Assignment(swarm="s", module="coordinator", step=0, sim_time=0.0, to="m2",
+                            task="stage", leader="m1", pose=[3.0, 0.0, 0.0], via=via, rank=1))
+    others = {"m1": np.array([-3.0, 3.0, 0.0, 0.0])}
+    path = []
+    for k in range(round(seconds / c.sim.control_period)):
+        readings, _, _ = world.sense(k, k * 0.05, robot.tracking, None, others=others)
+        position, near = world.surroundings(others)
+        u, _ = robot.step(replace(readings, position=position, neighbours=near))
+        world.integrate(u, engage=robot.engage)
+        path.append(world.q[:2].copy())
+        if robot.phase == "waiting":
+            return (k + 1) * c.sim.control_period, np.array(path)
+    return None, np.array(path)
+
+
+def test_a_staging_module_passes_its_via_points_in_order_then_waits_at_its_pose() -> None:
+    """Straight on, m2 never strays from the line to its staging pose; sent by way of two
+    via-points a metre to either side, it passes each (within VIA_REACHED), first the one,
+    then the other, and waits at its pose as before."""
+    direct, path = stage_by([])
+    assert direct is not None and np.max(np.abs(path[:, 1])) < 0.3
+    vias = [[1.0, 1.0, 0.0], [2.0, -1.0, 0.0]]
+    reached, path = stage_by(vias)
+    assert reached is not None
+    first = [int(np.argmax(np.hypot(*(path - np.array(v[:2])).T) <= VIA_REACHED + 0.02))
+             for v in vias]
+    assert all(np.min(np.hypot(*(path - np.array(v[:2])).T)) <= VIA_REACHED + 0.02
+               for v in vias)
+    assert 0 < first[0] < first[1]
 
 
 

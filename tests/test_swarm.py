@@ -663,3 +663,36 @@ def test_well_formed_hostile_messages_are_dropped_and_change_nothing(tmp_path, s
     assert finished["dropped"] > 0 and finished["launcher_dropped"]
     for pid in run_pids(out) + run_pids(tmp_path / "undisturbed"):
         assert not pid_alive(pid)
+
+
+def test_a_follower_in_front_of_the_head_is_routed_round_the_chain(tmp_path, swarm_run):
+    """m4 starts in front of the head, its staging pose behind the chain's third slot: its
+    straight way there runs along the chain's line, where m2 and m3 dock. It is sent round
+    by way of via-points beside the line, and the chain assembles clean; between the head and
+    m3's slot m4's P keeps 0.8 m from the line. Measured: 1.00 m, assembled in 28.7 s; before
+    routing m4 reversed past the head 0.42 m from the line, in m3's way (m3 docked at 34.0 s
+    instead of 16.75 s), 38.45 s."""
+    path = write_config(tmp_path, duration=200.0, step_timeout=20.0)
+    cfg = yaml.safe_load(path.read_text())
+    cfg["modules"] = [
+        {"id": "m1", "x": 0.0, "y": 0.0, "psi_deg": 0.0},
+        {"id": "m2", "x": -1.0, "y": 1.0, "psi_deg": 0.0},
+        {"id": "m3", "x": -1.5, "y": -1.2, "psi_deg": 0.0},
+        {"id": "m4", "x": 1.2, "y": 0.2, "psi_deg": 90.0},
+    ]
+    cfg["assembly"] = {"head": "m1", "order": ["m1", "m2", "m3", "m4"], "strategy": "parallel"}
+    path.write_text(yaml.safe_dump(cfg))
+    code, summary, err = finish(swarm_run(path, tmp_path / "run"))
+    assert code == 0, err
+    assert summary["assembled"] and summary["chain"] == ["m1", "m2", "m3", "m4"]
+    assert summary["collisions"] == [] and summary["clean"] is True
+    log = (tmp_path / "run" / "logs" / "coordinator.log").read_text()
+    assert "m4 stages" in log and "round the chain's line" in log
+    import pyarrow.parquet as pq
+
+    config = load_config(path)
+    slot3 = ChainBuilder(config, config.assembly.order).slots["m3"]
+    rows = [r for r in pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pylist()
+            if r["module"] == "m4"]
+    between = [r for r in rows if slot3[0] + 0.15 <= r["x"] <= -0.2]
+    assert between and min(abs(r["y"]) for r in between) > 0.8
