@@ -16,6 +16,9 @@ entity path                    what
                                step does not grow with the run)
 ``world/<m>/target``           the target frame the module docks to (x and y axis arrows)
 ``world/<m>/rays``             bearing rays from P to the leader's beacons it sees
+``world/<m>/plan``              a stage task's way: from where the module stood through its
+                               via-points to the staging pose, and (``plan/pose``) the pose's
+                               heading; cleared by the next task
 ``world/<m>/estimate``         the estimated pose (outline and heading arrow), from the
                                estimate in the target frame composed with that frame
 ``plots/<m>/<signal>``         e, theta1, theta2, phi (truth); v, omega, progress, resection
@@ -416,6 +419,8 @@ class RerunLog:
             "estimate/heading": rr.Arrows2D.from_fields(colors=[lighter(c, 0.6)],
                                                         radii=pts(0.75)),
             "rays": strips(colors=[(*BEACON, 150)], radii=pts(0.6)),
+            "plan": strips(colors=[lighter(c, 0.45)], radii=pts(0.75)),
+            "plan/pose": rr.Arrows2D.from_fields(colors=[lighter(c, 0.45)], radii=pts(1.25)),
         }
         for part, style in styles.items():
             self._log(f"{base}/{part}", style, static=True)
@@ -614,8 +619,25 @@ class RerunLog:
         module = msg.to
         if module in self._index:
             self._assigned[module] = msg.leader
+            self._draw_plan(module, msg)
         text = f"assign {module}: {msg.task}" + (f" → {msg.leader}" if msg.leader else "")
         self._log("events/assign", rr.TextLog(text, level=rr.TextLogLevel.DEBUG))
+
+    def _draw_plan(self, m: str, msg: Assignment) -> None:
+        """A stage task's way: from where the module stands through its via-points to the
+        staging pose, and that pose's heading; any other task clears it."""
+        path = f"world/{m}/plan"
+        if msg.task != "stage" or msg.pose is None or not all_finite(msg.pose):
+            self._clear(path)
+            self._clear(f"{path}/pose")
+            return
+        state = self._states.get(m)
+        start = [state.q[:2]] if state is not None and all_finite(state.q) else []
+        way = np.array([*start, *(v[:2] for v in msg.via if all_finite(v)), msg.pose[:2]],
+                       dtype=float)
+        origins, vectors = frame_arrows(np.asarray(msg.pose, dtype=float), 0.12)
+        self._draw(path, rr.LineStrips2D, strips=way[None, :, :])
+        self._draw(f"{path}/pose", rr.Arrows2D, origins=origins[:1], vectors=vectors[:1])
 
     def _on_chain(self, msg: Chain) -> None:
         self._chain = msg

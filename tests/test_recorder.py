@@ -607,3 +607,31 @@ def test_the_world_view_frames_the_path_a_drive_takes():
     (x0, x1), (ny1, ny0) = world_bounds(c, margin=0.0)
     assert all(x0 - 0.01 <= x <= x1 + 0.01 and -ny0 - 0.01 <= y <= -ny1 + 0.01
                for x, y in path)  # (the view's path is drawn every 5 cm)
+
+
+def test_a_stage_task_draws_its_way_through_the_via_points_until_the_next_task(
+        tmp_path: Path) -> None:
+    """m2 stands at its start and is sent to stage by way of two via-points: its plan is the
+    strip start → vias → staging pose, with the pose's heading; sent to dock, it is cleared."""
+    config = make_config()
+    path = tmp_path / "plan.rrd"
+    log = RerunLog(config, path)
+
+    def h(step: int, sender: str = "coordinator") -> dict[str, object]:
+        return {"swarm": SWARM, "module": sender, "step": step, "sim_time": step * PERIOD}
+
+    q = config.module("m2").q0()
+    log.on_message(ModuleState(**h(0, "m2"), q=list(q), phase="idle"))
+    via = [[-0.8, 1.0, 0.0], [-2.0, 1.0, 0.0]]
+    log.on_message(Assignment(**h(1), to="m2", task="stage", leader="m1",
+                              pose=[-1.5, 0.3, 0.2], via=via))
+    log.on_message(Assignment(**h(4), to="m2", task="dock", leader="m1"))
+    log.close()
+    assert column(path, "/world/m2/plan", "step") == [1, 4]
+    strips = column(path, "/world/m2/plan", "LineStrips2D:strips")
+    assert np.allclose(strips[0][0], [q[:2], [-0.8, 1.0], [-2.0, 1.0], [-1.5, 0.3]])
+    assert not strips[1]  # cleared by the dock task
+    origins = column(path, "/world/m2/plan/pose", "Arrows2D:origins")
+    vectors = column(path, "/world/m2/plan/pose", "Arrows2D:vectors")
+    assert np.allclose(origins[0], [[-1.5, 0.3]]) and not origins[1]
+    assert np.allclose(np.arctan2(vectors[0][0][1], vectors[0][0][0]), 0.2)
