@@ -16,7 +16,7 @@ entity path                    what
                                step does not grow with the run)
 ``world/<m>/target``           the target frame the module docks to (x and y axis arrows)
 ``world/<m>/rays``             bearing rays from P to the leader's beacons it sees
-``world/<m>/plan``              a stage task's way: from where the module stood through its
+``world/<m>/plan``             a stage task's way: from where the module stood through its
                                via-points to the staging pose, and (``plan/pose``) the pose's
                                heading; cleared by the next task
 ``world/<m>/estimate``         the estimated pose (outline and heading arrow), from the
