@@ -18,6 +18,7 @@ from scipy.optimize import linear_sum_assignment
 
 from artpark_core.avoidance import cover, cover_centres
 from artpark_core.kinematics import compose, relative, slot_poses
+from artpark_core.occlusion import hidden_beacons
 from artpark_core.robot import RobotParams
 
 
@@ -270,16 +271,15 @@ ROUTE_CLEAR = 0.2
 ROUTE_PAST = 0.8
 """[m] the last via-point lies this far behind the staging pose (its docking controller's
 pre-dock distance), beside the line: from there the follower comes in forward."""
-ROUTE_SAMPLES = 25
-"""Points sampled on each straight leg of a route for the corridor test."""
 
 
 def _crosses(a: np.ndarray, b: np.ndarray, x_lo: float, x_hi: float) -> bool:
-    """Whether the straight leg from a to b (head frame, (2,)) enters the corridor
-    x_lo ≤ x ≤ x_hi, |y| < :data:`ROUTE_WIDTH`."""
-    f = np.linspace(0.0, 1.0, ROUTE_SAMPLES)[:, None]
-    p = a[None, :] + f * (b - a)[None, :]
-    return bool(np.any((p[:, 0] >= x_lo) & (p[:, 0] <= x_hi) & (np.abs(p[:, 1]) < ROUTE_WIDTH)))
+    """Whether the straight leg from a to b (head frame, (2,)) runs through the corridor
+    x_lo < x < x_hi, |y| < :data:`ROUTE_WIDTH`: the clipping test of the camera's sight
+    lines (:func:`artpark_core.occlusion.hidden_beacons`), with no tolerance."""
+    w = ROUTE_WIDTH
+    corridor = np.array([[[x_lo, -w], [x_hi, -w], [x_hi, w], [x_lo, w]]])
+    return bool(hidden_beacons(a, b[None, :], corridor, tol=0.0)[0])
 
 
 def route_round(start: np.ndarray, pose: np.ndarray, head: np.ndarray,

@@ -19,6 +19,7 @@ from coordinator.assembly import (
     ROUTE_PAST,
     ROUTE_SIDE,
     ROUTE_WIDTH,
+    _crosses,
     chain_travel,
     plan_chain,
     route_round,
@@ -625,6 +626,18 @@ def _enters(path: np.ndarray, head: np.ndarray, x_lo: float, x_hi: float, half: 
     loc = state_in_frame(np.column_stack([np.vstack(pts), np.zeros((sum(map(len, pts)), 2))]),
                          head[:3])
     return bool(np.any((loc[:, 0] >= x_lo) & (loc[:, 0] <= x_hi) & (np.abs(loc[:, 1]) < half)))
+
+
+def test_a_leg_that_clips_only_a_corner_of_the_corridor_crosses_it():
+    """Exact: a 9 m leg inside the corridor for 4 cm (past its corner at x = −0.2, y = 0.5)
+    crosses — 25 points sampled on it all missed that — moved 5 cm out, or ending short of
+    the corner, it does not."""
+    a, b = np.array([3.5, -2.3]), np.array([-3.7, 3.1])
+    assert _crosses(a, b, -2.0, -ROUTE_CLEAR)
+    out = np.array([0.0, 0.05])
+    assert not _crosses(a + out, b + out, -2.0, -ROUTE_CLEAR)
+    assert not _crosses(a, np.array([-0.15, 0.4375]), -2.0, -ROUTE_CLEAR)
+    assert _crosses(np.array([-3.0, 0.0]), np.array([1.0, 0.0]), -2.0, -ROUTE_CLEAR)  # through
 
 
 @pytest.mark.parametrize("j", [1, 3, 6])
