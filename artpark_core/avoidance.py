@@ -202,7 +202,7 @@ def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarr
     norms = np.einsum("ij,ij->i", a, a)
     ok = norms > 0.0  # any row that constrains at all: a tiny one projects far, harmlessly
     if ok.any():
-        with np.errstate(over="ignore", invalid="ignore"):  # a far projection: NaN, never chosen
+        with np.errstate(over="ignore", invalid="ignore"):  # a far projection: inf or NaN
             t = (b[ok] - a[ok] @ z_nom) / norms[ok]
             cands.extend(z_nom + t[:, None] * a[ok])
     if m >= 2:
@@ -215,6 +215,7 @@ def solve_qp2(z_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarr
         cands.extend(np.column_stack([zx, zy]))
     cands.append(np.zeros(2))
     z = np.array(cands)
+    z = z[np.isfinite(z).all(axis=1)]  # (a far projection, never chosen; z_nom and 0 stay)
     viol = np.max(np.maximum(b[None, :] - z @ a.T, 0.0), axis=1)
     cost = np.sum((z - z_nom) ** 2, axis=1)
     feasible = viol <= FEASIBLE_TOL

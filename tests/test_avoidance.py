@@ -207,6 +207,19 @@ def test_the_coupling_with_the_leader_is_exempt_but_not_its_front_body() -> None
     assert hit.u[0] < 0.3
 
 
+def test_a_row_too_small_to_project_on_is_left_out_without_a_warning() -> None:
+    """A row of norm 1e-160 projects the nominal command to infinity (NaN across): that
+    candidate is dropped before the rows are tested — no RuntimeWarning — and the answer is
+    that of the other row alone."""
+    import warnings
+
+    z_nom = np.array([0.5, 0.2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        z, viol = solve_qp2(z_nom, np.array([[1e-160, 0.0], [0.0, 1.0]]), np.array([-1.0, 0.5]))
+    assert viol == 0.0 and z == pytest.approx([0.5, 0.5])
+
+
 @given(st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-3, 0.3)), min_size=1,
                 max_size=8), st.floats(-2, 2), st.floats(-2, 2))
 @settings(max_examples=120, deadline=None)
