@@ -5,9 +5,16 @@ Run: ``python bench/bench_core.py [--n N] [--seed S]``. Prints one table from on
 * ``resect`` vectorised over N poses (the baseline) and, on the same bearings, a plain numpy
   transcription of ToTal's published steps (position only: no reordering, no gating, no
   heading, no quality) — timed in alternation, best of 7 each (each after an untimed call of
-  its own), so machine load and allocator state hit both alike;
-  the note of the ToTal row gives the rate of the full vectorised ``resect`` over it. Then the
-  vector path called once per pose with
+  its own), so machine load hits both alike; the note of the ToTal row gives the rate of the
+  full vectorised ``resect`` over it, and the page faults of one call of each. The C allocator
+  is held first so that freed large arrays stay in the heap (:func:`hold_heap`): the plain
+  ToTal makes about twenty temporaries of N doubles per call, and with glibc's default,
+  self-adjusting thresholds whether they came back as recycled memory or as fresh pages that
+  the kernel faults in on first touch depended on what else the program had allocated —
+  measured at N = 10⁵: 38 ns a pose without page faults, 99 ns with 2312 a call, the same
+  code on the same bearings, the difference one more array of 3N doubles alive beforehand
+  (``resect``, whose work rows stay in cache, 58–66 ns either way). Held, the plain ToTal has
+  its best case. Then the vector path called once per pose with
   (1, 3) rows in a Python loop; the single-pose fast path (plain floats, what a closed loop or a
   module process calls each step) called once per pose with (3,) rows; and
   ``scipy.optimize.least_squares`` on the same noise-free bearings (one solve per pose, started
@@ -26,6 +33,8 @@ frame of the default layout (beacons A=(0.10, 0.05), B=(0.06, 0), C=(0.10, −0.
 from __future__ import annotations
 
 import argparse
+import ctypes
+import resource
 import time
 from collections.abc import Callable
 
@@ -65,12 +74,35 @@ def plain_total(br: np.ndarray, beacons: np.ndarray) -> np.ndarray:
     return np.column_stack([x2 + k31 * (y12 - y23) / d, y2 + k31 * (x23 - x12) / d])
 
 
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+"""glibc's ``mallopt`` parameters (malloc.h)."""
+
+
+def hold_heap() -> bool:
+    """Keep freed memory in the C heap for the rest of the process: glibc's trim threshold 1 GiB
+    and mmap threshold 32 MiB (fixed, no longer adjusted to the sizes freed), so every large
+    temporary after the first call of a function is recycled, already-mapped memory. False where
+    that is not possible (no glibc ``mallopt``): the allocator is then left as it was."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(M_TRIM_THRESHOLD, 1 << 30)) and bool(mallopt(M_MMAP_THRESHOLD, 32 << 20))
+
+
+def page_faults(fn: Callable[[], object]) -> int:
+    """Minor page faults of the process during one call of ``fn``."""
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    fn()
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
 def best_times(fns: dict[str, Callable[[], object]], repeat: int) -> dict[str, float]:
     """Best wall time of each function [s] over ``repeat`` rounds; each round calls every
     function in turn, so a change in machine load hits them alike. Each timed call follows an
-    untimed call of the same function: the allocator's state (which large temporaries come back
-    from the heap and which as fresh, page-faulting memory) is then that function's own, not
-    what the other left behind — measured here, without it whichever ran second lost 10–40 %."""
+    untimed call of the same function, so its temporaries find the memory they would in a loop
+    of its own calls, not what the other left behind (measured here with glibc's default
+    thresholds: without the untimed call whichever ran second lost 10–40 %)."""
     best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeat):
         for name, fn in fns.items():
@@ -168,19 +200,23 @@ def main() -> int:
 
     Row = tuple[str, int, float, str, float, tuple[float, float, int], float, str]
     rows: list[Row] = []
-    times = best_times({"resect": lambda: resect(br, beacons),
-                        "plain": lambda: plain_total(br, beacons)}, 7)
+    held = hold_heap()
+    fns: dict[str, Callable[[], object]] = {"resect": lambda: resect(br, beacons),
+                                            "plain": lambda: plain_total(br, beacons)}
+    times = best_times(fns, 7)
+    faults = {name: page_faults(fn) for name, fn in fns.items()}
     rate_vec, rate_plain = n / times["resect"], n / times["plain"]
     rows.append(("resect, vectorised (ToTal)", n, rate_vec, "poses/s", 1.0,
                  position_errors(resect(br, beacons)[0], poses),
                  position_errors(resect(noisy, beacons)[0], poses)[0],
-                 f"{1e6 / rate_vec:.3f} µs/pose"))
+                 f"{1e6 / rate_vec:.3f} µs/pose; {faults['resect']} page faults a call"))
     with np.errstate(divide="ignore", invalid="ignore"):
         plain_err = position_errors(plain_total(br, beacons), poses)
         plain_noisy = position_errors(plain_total(noisy, beacons), poses)[0]
     rows.append(("plain numpy ToTal (position only)", n, rate_plain, "poses/s",
                  rate_plain / rate_vec, plain_err, plain_noisy,
-                 f"{1e6 / rate_plain:.3f} µs/pose; resect ÷ this: {rate_vec / rate_plain:.2f}"))
+                 f"{1e6 / rate_plain:.3f} µs/pose; {faults['plain']} page faults a call; "
+                 f"resect ÷ this: {rate_vec / rate_plain:.2f}"))
 
     per_pose: list[tuple[str, Callable[[np.ndarray, np.ndarray], np.ndarray], int]] = [
         ("resect, vector path per pose ((1, 3) rows)", resect_loop, n_loop),
@@ -217,6 +253,9 @@ def main() -> int:
     console.print("baseline: resect rows vs the vectorised resect; closed-loop rows vs truth "
                   "feedback (controller 'paper', RobotParams() defaults, start (5, −π/4, π, 0), "
                   "dt 0.01, best of 3). Errors: noise-free bearings unless stated.")
+    console.print("large arrays freed stay in the heap (glibc mallopt: trim threshold 1 GiB, "
+                  "mmap threshold 32 MiB)" if held else
+                  "the C allocator runs with its default thresholds (no glibc mallopt here)")
     console.print(f"vectorised resect (pose, heading, quality, gates) ÷ plain numpy ToTal "
                   f"(position only), same bearings, best of 7 alternating, each after a "
                   f"warm-up call: "
