@@ -464,12 +464,9 @@ class RobotSide:
             u = self._drive_detour(readings, view)
             if u is not None:
                 return u
-        if self.route:
-            v, omega = self.controller.command(local)
-            view.progress = float(self.controller.progress(local))
-            return np.array([float(v), float(omega)])
         st = self.config.assembly.staging
-        if (math.hypot(local[0], local[1]) <= st.reached
+        if (not self.route  # (a via-point is passed, not arrived at)
+                and math.hypot(local[0], local[1]) <= st.reached
                 and abs(local[2]) <= math.radians(st.reached_deg)  # (ψ' comes wrapped)
                 and self.avoider.backoff_left <= 0):
             self.phase = "waiting"
