@@ -10,6 +10,13 @@ between two processes over the same topology (this script as the hub router, a c
 echoing), waited for as the swarm processes wait: FIFO channels and a doorbell. The ratio
 is (wall time per lockstep step) / (one round trip): how many bare round trips a step costs.
 
+And the floor of the layout itself, per size: ``n`` bare client processes in lockstep with this
+script as the hub. Each step the hub puts a payload of the size of a real Tick carrying ``n``
+states; each client answers it with the bytes of a real state and of a real telemetry message
+(encoded once beforehand: no decoding, no encoding, no simulation) and the hub waits for every
+state. Its wall time a step bounds the real-time factor any swarm of ``n`` processes on this bus
+could reach on this machine (``control_period`` / step); the CPU columns say where it goes.
+
     python bench/bench_swarm.py [--steps 600] [--sizes 3,8,16] [--recorder]
 
 Loopback only; every process it starts is stopped before it exits.
@@ -41,7 +48,18 @@ from artpark_protocol.launch import (  # noqa: E402
     ModuleLaunch,
     RecorderLaunch,
 )
-from artpark_protocol.messages import Event, Progress, RunResult, Tick, decode, encode  # noqa: E402
+from artpark_protocol.messages import (  # noqa: E402
+    Event,
+    ModuleState,
+    Progress,
+    RobotView,
+    RunResult,
+    Telemetry,
+    Tick,
+    TruthView,
+    decode,
+    encode,
+)
 from artpark_protocol.runtime import Backoff, Doorbell  # noqa: E402
 from artpark_protocol.transport import open_session  # noqa: E402
 from artpark_swarm.supervisor import make_secrets, start_child, stop_children  # noqa: E402
@@ -214,6 +232,122 @@ def round_trip(n: int, tmp: Path) -> dict[str, float]:
     return {"median": statistics.median(times), "mean": statistics.fmean(times)}
 
 
+# ---------------------------------------------------------------------------------------------
+# the floor of the layout: n bare clients in lockstep
+
+
+PERIOD = 0.05
+"""[s] the control period of the configs (and of :func:`swarm_config`)"""
+
+
+def payloads(n: int, module: str = "m1") -> dict[str, bytes]:
+    """Bytes the size of the real messages of an ``n``-module step: the Tick, one state, one
+    telemetry (every field filled, as while docking)."""
+    def state(m: str) -> ModuleState:
+        return ModuleState(swarm="bench", module=m, step=123, sim_time=6.15,
+                           q=[1.2345678901, -2.3456789012, 0.3456789012, -0.0456789012],
+                           phase="docking", leader="m16")
+    tel = Telemetry(swarm="bench", module=module, step=123, sim_time=6.15,
+                    truth=TruthView(target_frame=[0.1234567, -1.2345678, 3.0123456],
+                                    e=1.234567, theta1=0.1234567, theta2=-0.2345678,
+                                    phi=0.0345678, heading_error=0.0123456),
+                    robot=RobotView(controller="docking",
+                                    bearings=[0.1234567, 1.2345678, -2.3456789],
+                                    estimate=[1.2345678, -0.1234567, 0.0123456, 0.0345678],
+                                    v=0.2345678, omega=-0.3456789, progress=1.3456789,
+                                    resection_quality=0.0123456, position_std=0.0012345,
+                                    clearance=0.456789))
+    tick = Tick(swarm="bench", module="coordinator", step=124, sim_time=6.2,
+                states=[state(f"m{i + 1}") for i in range(n)])
+    return {"tick": encode(tick), "state": encode(state(module)), "telemetry": encode(tel)}
+
+
+def bare_client(endpoint: str, module: str) -> int:
+    """A module that does nothing: every ``bench/tick`` answered with the bytes of a state and
+    of a telemetry message, waited for as a module waits (FIFO channel and doorbell)."""
+    import zenoh
+
+    stop_flag = {"stop": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop_flag.update(stop=True))
+    out = payloads(1, module)
+    block = zenoh.CongestionControl.BLOCK
+    with open_session(ZenohSettings(connect=[endpoint])) as s:
+        sub = s.declare_subscriber("bench/tick", zenoh.handlers.FifoChannel(1024))
+        bell = Doorbell()
+        s.declare_subscriber("bench/tick", bell.ring)
+        pub_state = s.declare_publisher(f"bench/state/{module}", congestion_control=block)
+        pub_tel = s.declare_publisher(f"bench/telemetry/{module}", congestion_control=block)
+        token = s.liveliness().declare_token(f"bench/alive/{module}")
+        backoff = Backoff(bell=bell)
+        while not stop_flag["stop"]:
+            sample = sub.try_recv()
+            if sample is None:
+                backoff.wait()
+                continue
+            backoff.reset()
+            sample.payload.to_bytes()
+            pub_tel.put(out["telemetry"])
+            pub_state.put(out["state"])
+        token.undeclare()
+    return 0
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (all its threads) so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bare_lockstep(n: int, steps: int, tmp: Path) -> dict[str, float]:
+    """``n`` bare clients (:func:`bare_client`) stepped ``steps`` times in lockstep by this
+    script as the hub (after 50 steps of warm-up): wall and CPU seconds."""
+    import zenoh
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    tick = payloads(n)["tick"]
+    with open_session(ZenohSettings(listen=[endpoint]), hub=True) as s:
+        alive = s.liveliness().declare_subscriber("bench/alive/*",
+                                                  zenoh.handlers.FifoChannel(256), history=True)
+        states = s.declare_subscriber("bench/state/*", zenoh.handlers.FifoChannel(1 << 14))
+        bell = Doorbell()
+        s.declare_subscriber("bench/state/*", bell.ring)
+        # the telemetry's readers (the recorder, the launcher) stand in here, and drop it
+        tel = s.declare_subscriber("bench/telemetry/*", zenoh.handlers.RingChannel(1 << 14))
+        pub = s.declare_publisher("bench/tick", congestion_control=zenoh.CongestionControl.BLOCK)
+        procs = [start([str(Path(__file__).resolve()), "--bare-client", endpoint, f"m{i + 1}"],
+                       tmp / f"bare{n}-{i + 1}.log") for i in range(n)]
+        try:
+            up: set[str] = set()
+            deadline = time.monotonic() + 120
+            while len(up) < n:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{n - len(up)} bare clients did not come up")
+                while (a := alive.try_recv()) is not None:
+                    up.add(str(a.key_expr))
+                time.sleep(0.01)
+            backoff = Backoff(bell=bell)
+            warm_up = 50
+            for k in range(warm_up + steps):
+                if k == warm_up:
+                    t0, hub0 = time.perf_counter(), time.process_time()
+                    clients0 = sum(cpu_seconds(p.pid) for p in procs)
+                pub.put(tick)
+                got = 0
+                while got < n:
+                    if states.try_recv() is None:
+                        backoff.wait()
+                        continue
+                    backoff.reset()
+                    got += 1
+                while tel.try_recv() is not None:
+                    pass
+            wall, hub = time.perf_counter() - t0, time.process_time() - hub0
+            clients = sum(cpu_seconds(p.pid) for p in procs) - clients0
+        finally:
+            stop(procs)
+    return {"steps": steps, "wall": wall, "hub_cpu": hub, "clients_cpu": clients}
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=600, help="lockstep steps per size")
@@ -221,9 +355,12 @@ def main() -> int:
     p.add_argument("--round-trips", type=int, default=2000)
     p.add_argument("--recorder", action="store_true", help="also measure with the real recorder")
     p.add_argument("--pong", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    p.add_argument("--bare-client", nargs=2, metavar=("ENDPOINT", "ID"), help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.pong:
         return pong(args.pong)
+    if args.bare_client:
+        return bare_client(*args.bare_client)
     sizes = [int(x) for x in args.sizes.split(",")]
     with tempfile.TemporaryDirectory(prefix="bench_swarm_") as d:
         tmp = Path(d)
@@ -232,6 +369,7 @@ def main() -> int:
         for n in sizes:
             for real in ([False, True] if args.recorder else [False]):
                 rows.append((n, real, lockstep(n, args.steps, tmp, real)))
+        floors = [(n, bare_lockstep(n, args.steps, tmp)) for n in sizes]
     floor = rtt["median"]
     print(f"bare zenoh round trip (hub <-> client process, FIFO + doorbell): "
           f"median {floor * 1e6:.0f} us, mean {rtt['mean'] * 1e6:.0f} us "
@@ -246,6 +384,20 @@ def main() -> int:
         print(f"| {n:7d} | {'rerun' if real else 'stand-in':10s} | {r['steps']:5d} | "
               f"{r['wall']:8.2f} | {r['rate']:7.0f} | {ms:7.2f} | "
               f"{(r['wall'] / r['steps']) / floor:17.1f} |")
+    print()
+    print(f"the floor of the layout: n bare clients in lockstep (no decoding, no work); "
+          f"real-time factor ceiling = {PERIOD} s / step")
+    print()
+    print("| modules | steps | ms/step | CPU ms/step: clients | a client | hub "
+          "| RTF ceiling |")
+    print("|--------:|------:|--------:|---------------------:|---------:|----:"
+          "|------------:|")
+    for n, r in floors:
+        per = 1000.0 / r["steps"]
+        ms = r["wall"] * per
+        print(f"| {n:7d} | {r['steps']:5d} | {ms:7.2f} | {r['clients_cpu'] * per:20.2f} | "
+              f"{r['clients_cpu'] * per / n:8.3f} | {r['hub_cpu'] * per:.2f} | "
+              f"{PERIOD * 1000 / ms:11.2f} |")
     return 0
 
 
