@@ -243,7 +243,9 @@ def _pose(q: Sequence[float], b: Bounds, module: str, t: float, msg: Header) -> 
 
 def _state(msg: ModuleState, b: Bounds) -> None:
     me = msg.module
-    _known([msg.leader, msg.docked_to], b, "leader or docked_to", msg)
+    # (a state on its own key comes from a module; one inside a tick or a status may name
+    # anyone, the coordinator and the recorder too, whom the header lets pass)
+    _known([me, msg.leader, msg.docked_to], b, "module, leader or docked_to", msg)
     if me in (msg.leader, msg.docked_to):
         raise Rejected(SELF_REFERENCE, f"{_who(msg)}: leader {msg.leader!r}, docked_to "
                                        f"{msg.docked_to!r}: itself")
