@@ -360,14 +360,30 @@ def random_message(rng: random.Random) -> tuple[str, str]:
     step = rng.choice([0, 1, 5, 200, 201, 10**9, 2**63])
     t = rng.choice([step * 0.05, 0.0, 1e308, 0.1])
     m = rng.choice(ids[:4])
-    kind_ = rng.randrange(6)
-    if kind_ == 0:
-        key, body = KS.clock, {**h("coordinator", step, t)}
-    elif kind_ == 1:
-        key = KS.state(m)
-        body = {**h(m, step, t), "q": [rng.choice(nums) for _ in range(4)],
+
+    def a_state(of: str) -> dict:
+        return {**h(of, rng.choice([0, 1, step]), rng.choice([0.0, 0.05, t])),
+                "q": [rng.choice(nums) for _ in range(4)],
                 "phase": rng.choice(["idle", "docking", "docked", "holding"]),
                 "leader": rng.choice([None, *ids[:4]]), "docked_to": rng.choice([None, *ids[:4]])}
+
+    anyone = [*ids, "recorder"]  # inside a tick or a status a state may name anyone
+    kind_ = rng.randrange(8)
+    if kind_ == 0:
+        key, body = KS.clock, {**h("coordinator", step, t),
+                               "states": [a_state(rng.choice(anyone))
+                                          for _ in range(rng.randrange(3))]}
+    elif kind_ == 1:
+        key, body = KS.state(m), a_state(m)
+        body["step"], body["sim_time"] = step, t
+    elif kind_ == 6:
+        key = KS.status(m)
+        body = {**h(m, step, t), "state": rng.choice([None, a_state(rng.choice(anyone))]),
+                "others": [a_state(rng.choice(anyone)) for _ in range(rng.randrange(3))]}
+    elif kind_ == 7:
+        key = KS.resume(m)
+        body = {**h("coordinator", step, t), "to": m,
+                "state": rng.choice([None, a_state(rng.choice(anyone))])}
     elif kind_ == 2:
         key = KS.telemetry(m)
         body = {**h(m, step, t), "truth": {"target_frame": [rng.choice(nums) for _ in range(3)],
@@ -408,6 +424,9 @@ def test_thousands_of_random_messages_are_rejected_or_sensible_never_a_crash():
             assert {msg.leader, msg.docked_to} <= {None, *B.modules} - {msg.module}
         if isinstance(msg, Assignment):
             assert msg.leader in {None, *B.modules} - {msg.to}
+        if isinstance(msg, Tick | Status):
+            carried = msg.states if isinstance(msg, Tick) else [*msg.others, msg.state]
+            assert {st.module for st in carried if st is not None} <= B.modules
     assert passed > 0 and drops.count == 3000 - passed
     assert len(drops.kinds) >= 8  # the rules above, most of them hit
 
