@@ -41,6 +41,7 @@ from artpark_protocol.messages import (
     Telemetry,
     Tick,
     TruthView,
+    decode,
     encode,
 )
 from artpark_protocol.transport import open_session
@@ -98,6 +99,12 @@ class Hub:
         self.session = open_session(config.zenoh, hub=True)
         self.token = self.session.liveliness().declare_token(self.keys.alive(COORDINATOR))
         self.published = -1
+        import zenoh
+
+        self.progress = self.session.declare_subscriber(self.keys.progress,
+                                                        zenoh.handlers.FifoChannel(1 << 12))
+        self.recorder_step = -1
+        """the last tick the recorder said it took (its progress)"""
 
     def put(self, key: str, msg: Any) -> None:
         self.session.put(key, encode(msg))
@@ -146,6 +153,13 @@ class Hub:
             assert time.monotonic() < deadline, "the hub ran out of time"
             k += 1
             time.sleep(max(0.0, PACE - (time.monotonic() - t0)))
+
+    def recorder_took(self, k: int) -> bool:
+        """Whether the recorder has taken tick ``k`` (its progress says so)."""
+        while (sample := self.progress.try_recv()) is not None:
+            msg = decode(str(sample.key_expr), sample.payload.to_bytes())
+            self.recorder_step = max(self.recorder_step, msg.step)
+        return self.recorder_step >= k
 
     def recorder_alive(self) -> bool:
         replies = list(self.session.liveliness().get(self.keys.alive(RECORDER), timeout=1.0))
@@ -479,6 +493,8 @@ def test_a_recorder_waits_out_a_lost_coordinator(
         wait_for(hub.recorder_alive, "the recorder's token")
         hub.start()
         lost = hub.run(0, lambda k: k >= 60)
+        # (closed at once, the session could drop the last tick still queued to go)
+        wait_for(lambda: hub.recorder_took(lost), "the recorder taking the last tick")
         hub.close()  # the coordinator dies: its token goes, the router with it
         wait_for(lambda: "coordinator lost at step" in log.read_text(), "the loss in the log")
         assert rec.poll() is None  # still recording, waiting
@@ -514,6 +530,7 @@ def test_a_recorder_gives_up_on_a_coordinator_that_stays_away(
     try:
         wait_for(hub.recorder_alive, "the recorder's token")
         lost = hub.run(0, lambda k: k >= 30)
+        wait_for(lambda: hub.recorder_took(lost), "the recorder taking the last tick")
     finally:
         hub.close()
     t0 = time.monotonic()
