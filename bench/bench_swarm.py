@@ -173,17 +173,25 @@ def lockstep(n: int, steps: int, tmp: Path, real_recorder: bool) -> dict[str, fl
 
 def pong(endpoint: str) -> int:
     """The echo process: every ``bench/ping`` sample goes straight back on ``bench/pong``."""
+    return answer(endpoint, "bench/ping", {"bench/pong": None}, "bench/alive/pong")
+
+
+def answer(endpoint: str, key: str, replies: dict[str, bytes | None], alive: str) -> int:
+    """A client process that answers every sample on ``key`` with a put on each key of
+    ``replies`` (its bytes; None: the sample's own), waiting as a module waits (FIFO channel
+    and doorbell), its liveliness token ``alive`` up while it runs; until SIGTERM."""
     import zenoh
 
-    z = ZenohSettings(listen=[endpoint])
     stop_flag = {"stop": False}
     signal.signal(signal.SIGTERM, lambda *_: stop_flag.update(stop=True))
-    with open_session(z) as s:
-        sub = s.declare_subscriber("bench/ping", zenoh.handlers.FifoChannel(1024))
-        pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK)
-        token = s.liveliness().declare_token("bench/alive/pong")
+    block = zenoh.CongestionControl.BLOCK
+    with open_session(ZenohSettings(connect=[endpoint])) as s:
+        sub = s.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
         bell = Doorbell()
-        s.declare_subscriber("bench/ping", bell.ring)
+        s.declare_subscriber(key, bell.ring)
+        pubs = [(s.declare_publisher(k, congestion_control=block), out)
+                for k, out in replies.items()]
+        token = s.liveliness().declare_token(alive)
         backoff = Backoff(bell=bell)
         while not stop_flag["stop"]:
             sample = sub.try_recv()
@@ -191,7 +199,9 @@ def pong(endpoint: str) -> int:
                 backoff.wait()
                 continue
             backoff.reset()
-            pub.put(sample.payload.to_bytes())
+            got = sample.payload.to_bytes()
+            for pub, out in pubs:
+                pub.put(got if out is None else out)
         token.undeclare()
     return 0
 
@@ -263,33 +273,12 @@ def payloads(n: int, module: str = "m1") -> dict[str, bytes]:
 
 
 def bare_client(endpoint: str, module: str) -> int:
-    """A module that does nothing: every ``bench/tick`` answered with the bytes of a state and
-    of a telemetry message, waited for as a module waits (FIFO channel and doorbell)."""
-    import zenoh
-
-    stop_flag = {"stop": False}
-    signal.signal(signal.SIGTERM, lambda *_: stop_flag.update(stop=True))
+    """A module that does nothing: every ``bench/tick`` answered with the bytes of a telemetry
+    and of a state message (:func:`answer`)."""
     out = payloads(1, module)
-    block = zenoh.CongestionControl.BLOCK
-    with open_session(ZenohSettings(connect=[endpoint])) as s:
-        sub = s.declare_subscriber("bench/tick", zenoh.handlers.FifoChannel(1024))
-        bell = Doorbell()
-        s.declare_subscriber("bench/tick", bell.ring)
-        pub_state = s.declare_publisher(f"bench/state/{module}", congestion_control=block)
-        pub_tel = s.declare_publisher(f"bench/telemetry/{module}", congestion_control=block)
-        token = s.liveliness().declare_token(f"bench/alive/{module}")
-        backoff = Backoff(bell=bell)
-        while not stop_flag["stop"]:
-            sample = sub.try_recv()
-            if sample is None:
-                backoff.wait()
-                continue
-            backoff.reset()
-            sample.payload.to_bytes()
-            pub_tel.put(out["telemetry"])
-            pub_state.put(out["state"])
-        token.undeclare()
-    return 0
+    return answer(endpoint, "bench/tick", {f"bench/telemetry/{module}": out["telemetry"],
+                                           f"bench/state/{module}": out["state"]},
+                  f"bench/alive/{module}")
 
 
 def cpu_seconds(pid: int) -> float:
