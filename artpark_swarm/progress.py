@@ -190,17 +190,13 @@ class Listener:
         self.chatter = [self.session.declare_subscriber(key, zenoh.handlers.RingChannel(self.RING))
                         for key in (self.keys.coordinator_all, self.keys.states,
                                     self.keys.telemetries, self.keys.module_events)]
-        self._states, self._telemetry = self.chatter[1], self.chatter[2]
         self.token = self.session.liveliness().declare_token(self.keys.alive(LAUNCHER))
 
     def drain(self, progress: Progress, limit: int = 2000) -> list[str]:
-        """Feed what arrived to ``progress``: the lines worth printing. Of each module's states
-        and telemetry only the newest is read (the table shows nothing older); the older ones
-        are passed over undecoded."""
+        """Feed what arrived to ``progress``: the lines worth printing."""
         lines: list[str] = []
         subs = [(self.events, False)] + [(sub, True) for sub in self.chatter]
         for sub, skip_events in subs:
-            newest: dict[str, Any] = {}
             for _ in range(limit):
                 s = sub.try_recv()
                 if s is None:
@@ -208,13 +204,6 @@ class Listener:
                 key = str(s.key_expr)
                 if skip_events and key == self.keys.coordinator_event:
                     continue  # seen through the FIFO
-                if sub is self._states or sub is self._telemetry:
-                    newest[key] = s  # (a dict keeps the order keys were first seen in)
-                    continue
-                line = progress.take(key, s.payload.to_bytes())
-                if line:
-                    lines.append(line)
-            for key, s in newest.items():
                 line = progress.take(key, s.payload.to_bytes())
                 if line:
                     lines.append(line)

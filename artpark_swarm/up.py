@@ -61,11 +61,6 @@ behind the run at 16 modules on 2 cores; stopped after 15 s, it lost the last 14
 LISTEN_ATTEMPT = 0.5
 """Wall seconds of one attempt of the launcher to reach the hub (it retries while the
 coordinator runs, up to ``sim.join_timeout``)."""
-WATCH_PERIOD = 0.1
-"""Wall seconds the launcher sleeps between looks at the bus and its children when nothing came:
-the live table redraws four times a second and shows only the newest of each module's messages,
-so a look takes a few steps' worth at once (more often, it decoded nearly every state and
-telemetry of the run)."""
 
 
 def default_run_dir(config: SwarmConfig) -> Path:
@@ -363,7 +358,7 @@ def watch(coord: Child, listener: Listener | None, progress: Progress, stop: Sto
             if not running or stop:
                 break  # drained once more after the coordinator ended: its done is in
             if not lines:
-                time.sleep(WATCH_PERIOD)
+                time.sleep(0.02)
     finally:
         if live is not None:
             live.update(progress.table())
