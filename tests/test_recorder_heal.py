@@ -94,13 +94,13 @@ class Hub:
     liveliness token, and the messages of a small run, step by step."""
 
     def __init__(self, config: SwarmConfig) -> None:
+        import zenoh
+
         self.config = config
         self.keys = KeySpace(config.swarm)
         self.session = open_session(config.zenoh, hub=True)
         self.token = self.session.liveliness().declare_token(self.keys.alive(COORDINATOR))
         self.published = -1
-        import zenoh
-
         self.progress = self.session.declare_subscriber(self.keys.progress,
                                                         zenoh.handlers.FifoChannel(1 << 12))
         self.recorder_step = -1
