@@ -37,7 +37,9 @@ kind                      rule
                           message more than one step ahead of the receiver's clock; a state
                           carried by a tick not of an earlier step
 ``implausible_motion``    P moved farther than the module's top speed allows since its last
-                          accepted state (φ: its top joint rate)
+                          accepted state (φ: its top joint rate); a leader's motion likewise for
+                          its q, and its rear axle's speed and rear heading rate within what its
+                          limits allow (:attr:`Bounds.rear`)
 ========================  =========================================================================
 
 Speeds: a module's top speed is its ``limits.v_max``; a module without one is trusted up to
@@ -49,10 +51,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
+from artpark_core.chain_model import rear_motion_bound
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, RECORDER
 from artpark_protocol.messages import (
@@ -134,6 +137,9 @@ class Bounds:
     """(x_min, y_min, x_max, y_max) [m]"""
     drives: frozenset[int] = frozenset()
     """the indices of the scenario's drive phases"""
+    rear: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """each module's top rear-axle speed [m/s] and rear heading rate [rad/s]
+    (:func:`~artpark_core.chain_model.rear_motion_bound`; absent: no limits bound them)"""
 
     @classmethod
     def of(cls, config: SwarmConfig) -> Bounds:
@@ -153,6 +159,7 @@ class Bounds:
                      for m, r in robots.items()},
             world=(min(xs) - reach, min(ys) - reach, max(xs) + reach, max(ys) + reach),
             drives=frozenset(j for j, p in enumerate(config.scenario or []) if p.kind == "drive"),
+            rear={m: top for m, r in robots.items() if (top := rear_motion_bound(r)) is not None},
         )
 
     def in_world(self, x: float, y: float) -> bool:
@@ -433,10 +440,11 @@ def check_not_ahead(msg: Header, clock: int, ahead: int = 1) -> None:
         raise Rejected(FUTURE, f"{_who(msg)}: more than {ahead} step(s) ahead of step {clock}")
 
 
-def check_motion(prev: ModuleState | None, new: ModuleState, b: Bounds) -> None:
+def check_motion(prev: ModuleState | None, new: ModuleState | Motion, b: Bounds) -> None:
     """:data:`IMPLAUSIBLE` unless module ``new.module`` can get from ``prev`` (its last accepted
-    state; None: its start at step 0) to ``new``: P at most its top speed × the time between,
-    φ at most its top joint rate × that time. :data:`STALE` for a ``new`` not after ``prev``."""
+    state; None: its start at step 0) to ``new`` (a state, or a motion's q): P at most its top
+    speed × the time between, φ at most its top joint rate × that time. :data:`STALE` for a
+    ``new`` not after ``prev``."""
     m = new.module
     if prev is None:
         p0, phi0, step0 = b.start[m], None, 0
@@ -454,3 +462,17 @@ def check_motion(prev: ModuleState | None, new: ModuleState, b: Bounds) -> None:
     if phi0 is not None and rate is not None and abs(new.q[3] - phi0) > _slack(rate * dt):
         raise Rejected(IMPLAUSIBLE, f"{_who(new)}: body angle moved {new.q[3] - phi0:.6g} rad "
                                     f"in {dt:.6g} s")
+
+
+def check_towing(prev: ModuleState | None, motion: Motion, b: Bounds) -> None:
+    """:data:`IMPLAUSIBLE` unless a leader's ``motion``, which moves its follower, is one the
+    leader can make: its q as its states must be (:func:`check_motion` from ``prev``, its last
+    accepted state), its rear axle's speed and rear heading rate within :attr:`Bounds.rear`."""
+    check_motion(prev, motion, b)
+    top = b.rear.get(motion.module)
+    if top is None:
+        return
+    (v_r, rate), (v_top, rate_top) = motion.rear, top
+    if abs(v_r) > _slack(v_top) or abs(rate) > _slack(rate_top):
+        raise Rejected(IMPLAUSIBLE, f"{_who(motion)}: rear axle at {v_r:.6g} m/s turning "
+                                    f"{rate:.6g} rad/s (at most {v_top:.6g}, {rate_top:.6g})")
