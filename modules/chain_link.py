@@ -5,6 +5,12 @@ publishes, every step before it moves, how its rear axle moves during the step
 (:class:`~artpark_protocol.messages.Motion` on ``module/<id>/motion``). Its follower needs that
 of the *same* step to move with it — so it waits for it: the head moves first, then its
 follower, and so on down the chain, one message per link and step (vehicle to vehicle).
+
+A leader's motion moves its follower's truth, so it is checked as the leader's states are
+(:func:`~artpark_protocol.checks.check_towing`): its q within reach of the leader's last state
+the Ticks brought (:class:`~modules.leader_state.StateCache`), its rear axle within the leader's
+limits. One that is not — a faulty leader's, or a forgery with the leader's credentials — is
+dropped and the follower keeps waiting for one that is.
 """
 
 from __future__ import annotations
@@ -13,10 +19,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from artpark_protocol.checks import Bounds, checked
+from artpark_protocol.checks import Bounds, check_towing, checked
 from artpark_protocol.keys import KeySpace
 from artpark_protocol.messages import Motion
 from artpark_protocol.runtime import Backoff, Doorbell, StopFlag
+from modules.leader_state import StateCache
 
 FIFO = 256
 """Motion messages held until taken."""
@@ -26,12 +33,15 @@ class ChainFollower:
     """The leader's motion messages (``follow``), by step. It listens to every module's motion
     from the start — a subscription declared only once the drive begins would miss the first
     messages while the hub learns of it — and keeps its leader's: only those ring the loop's
-    bell, and only those are decoded and checked (the others are let go by their key)."""
+    bell, and only those are decoded and checked (the others are let go by their key), against
+    the leader's last state in ``cache`` too."""
 
-    def __init__(self, session: Any, keys: KeySpace, bounds: Bounds, bell: Doorbell) -> None:
+    def __init__(self, session: Any, keys: KeySpace, bounds: Bounds, bell: Doorbell,
+                 cache: StateCache) -> None:
         import zenoh
 
         self.bounds = bounds
+        self.cache = cache
         self.bell = bell
         self.keys = keys
         self.leader: str | None = None
@@ -77,8 +87,13 @@ class ChainFollower:
                 continue
             try:
                 msg = checked(key, sample.payload.to_bytes(), self.bounds)
+                if not isinstance(msg, Motion) or msg.module != self.leader:
+                    continue
+                prev = self.cache.newest.get(msg.module)
+                if prev is not None and msg.step <= prev.step:
+                    continue  # of a step gone by: no longer waited for
+                check_towing(prev, msg, self.bounds)
             except ValueError as exc:
                 dropped(key, exc)
                 continue
-            if isinstance(msg, Motion) and msg.module == self.leader:
-                self._got[msg.step] = msg
+            self._got[msg.step] = msg

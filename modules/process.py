@@ -111,8 +111,6 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         pub_tel = s.declare_publisher(keys.telemetry(module_id), congestion_control=block)
         pub_event = s.declare_publisher(keys.module_event(module_id), congestion_control=block)
         pub_motion = s.declare_publisher(keys.motion(module_id), congestion_control=block)
-        follows = ChainFollower(s, keys, bounds, bell)
-        """driving docked in a chain: the leader's motion messages"""
 
         def event(kind: str, text: str, data: dict | None = None) -> None:
             step = max(last_step, 0)
@@ -130,6 +128,8 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         jump = False
         """the next Tick may be any step from ``last_step`` on (resumed, or the hub came back)"""
         cache = StateCache(config.module_ids, me=module_id)
+        follows = ChainFollower(s, keys, bounds, bell, cache)
+        """driving docked in a chain: the leader's motion messages"""
         my_assign = keys.assign(module_id)
 
         def drain_coordinator() -> bool:

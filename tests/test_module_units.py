@@ -538,7 +538,7 @@ def test_a_follower_wakes_for_and_keeps_its_leaders_motion_only():
     drops: list[str] = []
     with open_session(z, hub=True) as hub, open_session(z) as client:
         bell = Doorbell()
-        follower = ChainFollower(hub, keys, bounds, bell)
+        follower = ChainFollower(hub, keys, bounds, bell, StateCache(c.module_ids, me="m2"))
         pubs = {m: client.declare_publisher(keys.motion(m)) for m in ("m1", "m2")}
         follower.follow("m1")
         deadline = time.monotonic() + 10.0
@@ -562,3 +562,60 @@ def test_a_follower_wakes_for_and_keeps_its_leaders_motion_only():
         pubs["m1"].put(motion("m1", 6))
         assert not bell.wait(0.5)
     assert drops == []
+
+
+def test_a_follower_drops_a_motion_its_leader_cannot_make_and_takes_the_honest_one():
+    """Real zenoh on loopback. Forgeries on the leader's motion key for the step the follower
+    waits for — its rear axle at 1e8 m/s (within decode's bounds), at 1 m/s (beyond what
+    v_max = 0.3 allows), turning at 50 rad/s, or its P half a metre from its last state the
+    Ticks brought — are dropped as implausible, and the honest motion sent after them is the
+    one the follower takes."""
+    import socket
+    import time
+
+    from artpark_protocol.config import ZenohSettings
+    from artpark_protocol.keys import KeySpace
+    from artpark_protocol.messages import Motion, encode, kind_of
+    from artpark_protocol.runtime import Doorbell, StopFlag
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import ChainFollower
+
+    c = SwarmConfig.model_validate({
+        "swarm": "s", "controller": {"name": "docking"},
+        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}]})
+    bounds, keys = checks.Bounds.of(c), KeySpace("s")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+    cache = StateCache(c.module_ids, me="m2")
+    q = [0.5, 0.2, 0.1, 0.0]  # where m1 stood at step 39, as the Tick said
+    cache.take([ModuleState(swarm="s", module="m1", step=39, sim_time=39 * 0.05, q=q,
+                            phase="driving", docked_to=None)])
+
+    def motion(step: int, rear: list[float], at: list[float] = q) -> bytes:
+        return encode(Motion(swarm="s", module="m1", step=step, sim_time=step * 0.05, q=at,
+                             rear=rear))
+
+    forged = [motion(40, [1e8, 0.0]), motion(40, [1.0, 0.0]), motion(40, [0.1, 50.0]),
+              motion(40, [0.1, 0.0], at=[0.0, 0.2, 0.1, 0.0])]
+    drops: list[tuple[str, str]] = []
+
+    def dropped(key: str, exc: ValueError) -> None:
+        drops.append((key, kind_of(exc)))
+
+    with open_session(z, hub=True) as hub, open_session(z) as client:
+        bell = Doorbell()
+        follower = ChainFollower(hub, keys, bounds, bell, cache)
+        follower.follow("m1")
+        pub = client.declare_publisher(keys.motion("m1"))
+        deadline = time.monotonic() + 10.0
+        while not bell.wait(0.05):  # until the client knows of the hub's subscription
+            assert time.monotonic() < deadline, "no ring within 10 s"
+            pub.put(motion(38, [0.0, 0.0]))  # a step gone by: let go, not dropped
+        for payload in forged:
+            pub.put(payload)
+        pub.put(motion(40, [0.2, 0.5]))
+        got = follower.wait(40, 5.0, StopFlag(), dropped)
+    assert got is not None and got.rear == [0.2, 0.5] and got.q == q
+    assert drops == [(keys.motion("m1"), checks.IMPLAUSIBLE)] * len(forged)
