@@ -4,8 +4,10 @@
 loopback), waits until it is stepping, and then, from a session holding the credentials of each
 role — every module, the recorder, the launcher — sends garbage (:func:`garbage`: random bytes,
 random JSON, mutated valid messages) and well-formed hostile messages (:func:`hostile`: valid
-models with absurd numbers, unknown ids, far-off steps, markup in text) to every key of the
-swarm; it also tries to connect without credentials. An observer session records what got
+models with absurd numbers, unknown ids, far-off steps or the live step, markup in text) to every
+key of the swarm that carries a payload; it also tries to connect without credentials. The
+attack begins once the swarm steps, or at a given step (``at_step``: a chain's drive, say, whose
+followers listen to their leaders' motion). An observer session records what got
 through where the role may not publish (a leak). The result is compared with an undisturbed run
 of the same config and seed (:func:`clean_run`): same chain, same docks.
 """
@@ -28,16 +30,27 @@ import numpy as np
 
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, LAUNCHER, RECORDER
-from artpark_protocol.keys import ASSIGN, CHAIN, CLOCK, COORDINATOR_EVENT, KeySpace
+from artpark_protocol.keys import (
+    ASSIGN,
+    CHAIN,
+    CLOCK,
+    COORDINATOR_EVENT,
+    MOTION,
+    PROGRESS,
+    KeySpace,
+)
 from artpark_protocol.messages import (
     Assignment,
     Chain,
     Event,
     ModuleState,
+    Motion,
+    Progress,
     RobotView,
     Telemetry,
     Tick,
     TruthView,
+    decode,
     encode,
 )
 from artpark_protocol.transport import open_session
@@ -58,15 +71,19 @@ class RoleReport:
 
 def target_keys(keys: KeySpace, modules: list[str]) -> list[str]:
     """Every key of the swarm that carries a payload."""
-    out = [keys.clock, keys.coordinator_event, keys.chain]
+    out = [keys.clock, keys.coordinator_event, keys.chain, keys.progress]
     for m in modules:
-        out += [keys.state(m), keys.telemetry(m), keys.module_event(m), keys.assign(m)]
+        out += [keys.state(m), keys.telemetry(m), keys.motion(m), keys.module_event(m),
+                keys.assign(m)]
     return out
 
 
 def may_publish(role: str, key: str, keys: KeySpace) -> bool:
-    """The access-control table (:mod:`artpark_protocol.security`): a module its own keys."""
+    """The access-control table (:mod:`artpark_protocol.security`): a module its own keys,
+    the recorder its progress."""
     k = keys.parse(key)
+    if k.topic == PROGRESS:
+        return role == RECORDER
     return role not in (RECORDER, LAUNCHER, UNAUTHENTICATED) and k.sender == role
 
 
@@ -90,12 +107,15 @@ def garbage(rng: np.random.Generator, valid: list[bytes]) -> bytes:
     return json.dumps(base).encode()
 
 
-def hostile(rng: np.random.Generator, config: SwarmConfig, sender: str, key: str) -> bytes:
+def hostile(rng: np.random.Generator, config: SwarmConfig, sender: str, key: str,
+            live: int | None = None) -> bytes:
     """One well-formed hostile message for ``key`` (it passes decode's shape checks): absurd
-    numbers, unknown or self-referring ids, steps far from the clock, markup in its text."""
+    numbers, unknown or self-referring ids, steps far from the clock — or, given ``live`` (the
+    newest tick seen), at that step and the next too — markup in its text."""
     keys = KeySpace(config.swarm)
     k = keys.parse(key)
-    step = int(rng.choice([0, 1, 10**9, 2**62, 2**63 - 1]))
+    steps = [0, 1, 10**9, 2**62, 2**63 - 1]
+    step = int(rng.choice(steps if live is None else [*steps, live, live + 1]))
     t = float(rng.choice([0.0, 1e9, 1e308, step * config.sim.control_period]))
     h = {"swarm": config.swarm, "module": k.sender, "step": step, "sim_time": t}
     ids = [*config.module_ids, "zzz", sender]
@@ -115,6 +135,13 @@ def hostile(rng: np.random.Generator, config: SwarmConfig, sender: str, key: str
         msg = ModuleState(**h, q=[x, x, x, x] if not math.isnan(x) else [0.0, 0.0, 0.0, 0.0],
                           phase=str(rng.choice(["docked", "docking", "idle"])), leader=who,
                           docked_to=str(rng.choice([who, "zzz"])))
+    elif k.topic == MOTION:
+        q0 = [float(v) for v in config.module(k.sender).q0()] if k.sender in config.module_ids \
+            else [0.0] * 4
+        fast = float(rng.choice([0.0 if math.isnan(x) else x, 1e8, -5.0, 1.0]))
+        msg = Motion(**h, q=q0, rear=[fast, float(rng.choice([0.0, -fast, 1e8]))])
+    elif k.topic == PROGRESS:
+        msg = Progress(**h)
     elif k.topic == "telemetry":
         msg = Telemetry(**h, truth=TruthView(target_frame=[x, x, x], e=x),
                         robot=RobotView(estimate=[x, x, x, x], v=x, controller="[bold]x"))
@@ -173,10 +200,33 @@ def _roles(config: SwarmConfig) -> Iterator[str]:
     yield LAUNCHER
 
 
+class _Clock:
+    """The newest tick's step, heard on a session of its own (``step``: 0 before the first)."""
+
+    def __init__(self, config: SwarmConfig, credentials: Path) -> None:
+        self.step = 0
+        self._keys = KeySpace(config.swarm)
+        self._session = _session(config, credentials)
+        self._session.declare_subscriber(self._keys.clock, self._on_tick)
+
+    def _on_tick(self, sample: Any) -> None:
+        try:
+            step = decode(str(sample.key_expr), sample.payload.to_bytes()).step
+        except ValueError:
+            return  # (garbage on the clock key, had the access control let any through)
+        self.step = max(self.step, min(step, 2**62))
+
+    def close(self) -> None:
+        self._session.close()
+
+
 def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: int,
-             n_hostile: int, seed: int, realtime: float = 1.0, timeout: float = 300.0
-             ) -> dict[str, Any]:
-    """Run the swarm under attack; the report (see the module doc)."""
+             n_hostile: int, seed: int, realtime: float = 1.0, timeout: float = 300.0,
+             at_step: int = 0, live: bool = False) -> dict[str, Any]:
+    """Run the swarm under attack; the report (see the module doc). The attack starts once the
+    clock has passed ``at_step``; ``live``: hostile messages may also carry the live step (and
+    the next) — from a module's credentials on its own keys that is a faulty module, which may
+    change the result but must crash nothing."""
     import zenoh
 
     rng = np.random.default_rng(seed)
@@ -193,6 +243,9 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
               120, "the swarm to start")
         time.sleep(1.0)  # on purpose: the attack comes mid-run, once the steps are under way
         secrets = out / "secrets"
+        clock = _Clock(config, secrets / f"{LAUNCHER}.cred")
+        _wait(lambda: clock.step > at_step or up.poll() is not None, timeout,
+              f"step {at_step}")
         try:
             _session(config, None, timeout=1.0).close()
             reports.append(RoleReport(UNAUTHENTICATED, connected=True))
@@ -206,10 +259,15 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
                 with _session(config, secrets / f"{role}.cred") as s:
                     for i in range(n_garbage + n_hostile):
                         key = targets[int(rng.integers(0, len(targets)))]
+                        allowed = may_publish(role, key, keys)
+                        # (the live step only where the access control lets the role through:
+                        # elsewhere it could only make a payload a real process sends too —
+                        # a Progress is all header — and pass for a leak)
                         payload = (garbage(rng, valid) if i < n_garbage
-                                   else hostile(rng, config, role, key))
+                                   else hostile(rng, config, role, key,
+                                                live=clock.step if live and allowed else None))
                         s.put(key, payload)
-                        if not may_publish(role, key, keys):
+                        if not allowed:
                             sent.add(payload)
                         rep.sent += 1
                         if i % 200 == 199:
@@ -221,6 +279,7 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
                         rep.leaked += 1
                         rep.leaks.append(key)
                 reports.append(rep)
+        clock.close()
         stdout, stderr = up.communicate(timeout=timeout)
     finally:
         if up.poll() is None:
@@ -228,16 +287,18 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
             up.wait()
     summary = json.loads(stdout) if stdout.strip() else {}
     return {"summary": summary, "exit_code": up.returncode, "stderr": stderr[-500:],
-            "roles": reports, "processes": process_report(out),
+            "roles": reports, "processes": process_report(out, may_fail=live),
             "wall_time": time.monotonic() - wall0}
 
 
 _DROPS = re.compile(r"dropped (?:message )?#?(\d+)")
 
 
-def process_report(out: Path) -> dict[str, dict[str, Any]]:
-    """Per process of the run: exit code, whether it crashed (a traceback or an unexpected exit
-    code), and the highest drop count it logged."""
+def process_report(out: Path, *, may_fail: bool = False) -> dict[str, dict[str, Any]]:
+    """Per process of the run: exit code, whether it crashed (a traceback or an exit code but 0
+    and None; with ``may_fail`` 1 too — the run not assembled, a phase failed, no hub: the
+    outcome of a faulty member, not a crash), and the highest drop count it logged."""
+    ok_codes = (0, 1, None) if may_fail else (0, None)
     run = json.loads((out / "run.json").read_text())
     codes = run.get("finished", {}).get("exit_codes", {})
     rep = {}
@@ -245,7 +306,7 @@ def process_report(out: Path) -> dict[str, dict[str, Any]]:
         text = f.read_text(errors="replace")
         counts = [int(x) for x in _DROPS.findall(text)]
         code = codes.get(f.stem)
-        rep[f.stem] = {"exit_code": code, "crashed": "Traceback" in text or code not in (0, None),
+        rep[f.stem] = {"exit_code": code, "crashed": "Traceback" in text or code not in ok_codes,
                        "dropped": max(counts) if counts else 0}
     return rep
 

@@ -1,14 +1,18 @@
 """Fuzz bench: garbage and well-formed hostile messages on a live swarm, from every role.
 
     python bench/fuzz_bus.py [--config configs/3mod.yaml] [--garbage 10000] [--hostile 1000]
-                             [--seed 7] [--json]
+                             [--seed 7] [--at-step N] [--live] [--json]
 
 From a session with the credentials of each role in turn (every module, the recorder, the
 launcher) it sends ``--garbage`` garbage and ``--hostile`` well-formed hostile messages to the
 swarm's keys (see :mod:`artpark_swarm.fuzz`), and tries to connect without credentials. It
 prints per process the messages it dropped and whether it crashed, per role what leaked where
 the role may not publish, and whether the result equals an undisturbed run of the same config
-and seed. Loopback only; every process it starts is stopped.
+and seed. ``--at-step N`` starts the attack once the clock has passed step N (for
+``configs/drive.yaml``, say, in the chain's drive, when followers take their leaders' motion).
+``--live``: hostile messages may carry the live step too — from a module's credentials on its own
+keys that is a faulty module, so the result may change; nothing may crash, and the bench then
+passes on no crash and nothing left running. Loopback only; every process it starts is stopped.
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ def main() -> int:
     ap.add_argument("--garbage", type=int, default=10_000)
     ap.add_argument("--hostile", type=int, default=1_000)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--at-step", type=int, default=0, help="attack once the clock passed it")
+    ap.add_argument("--live", action="store_true",
+                    help="hostile messages at the live step too (a faulty member)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     config = load_config(args.config)
@@ -39,12 +46,14 @@ def main() -> int:
         t = Path(tmp)
         clean = clean_run(args.config, t / "clean")
         rep = fuzz_run(config, args.config, t / "fuzz", n_garbage=args.garbage,
-                       n_hostile=args.hostile, seed=args.seed)
+                       n_hostile=args.hostile, seed=args.seed, at_step=args.at_step,
+                       live=args.live)
         same = comparable(rep["summary"]) == comparable(clean)
         alive = left_running(t / "fuzz")
     out = {
         "config": str(args.config), "garbage_per_role": args.garbage,
-        "hostile_per_role": args.hostile, "exit_code": rep["exit_code"],
+        "hostile_per_role": args.hostile, "at_step": args.at_step, "live": args.live,
+        "exit_code": rep["exit_code"],
         "same_result_as_undisturbed": same, "left_running": alive,
         "processes": rep["processes"],
         "roles": [{"role": r.role, "connected": r.connected, "sent": r.sent, "leaked": r.leaked}
@@ -70,7 +79,7 @@ def main() -> int:
     print(f"\ncrashes: {out['crashes']}; result equals the undisturbed run: "
           f"{'yes' if same else 'NO'}; exit code {rep['exit_code']}; "
           f"left running: {alive or 'none'}")
-    return 0 if (same and out["crashes"] == 0 and not alive) else 1
+    return 0 if ((same or args.live) and out["crashes"] == 0 and not alive) else 1
 
 
 if __name__ == "__main__":

@@ -3,6 +3,8 @@ nothing, leak nothing past the access control, and change nothing in the result.
 
 from __future__ import annotations
 
+import yaml
+from test_drive import chain_config
 from test_swarm import write_config
 
 from artpark_protocol.config import load_config
@@ -24,4 +26,27 @@ def test_every_role_fuzzes_and_nothing_changes(tmp_path):
     assert not crashed
     assert rep["processes"]["coordinator"]["dropped"] > 0  # it did see and drop the garbage
     assert comparable(rep["summary"]) == comparable(clean)
+    assert not left_running(tmp_path / "fuzz")
+
+
+def test_a_faulty_leaders_live_forgeries_do_not_pull_the_chain_apart(tmp_path):
+    """Mid-drive (from step 40, the chain 0.2 m on its way) every role floods every key with
+    hostile messages at the live step too: from a module's credentials on its own keys that is
+    a faulty module, its forged motions telling its follower its rear axle runs at 1e8 m/s, or
+    that it stands where it started. Nothing crashes, nothing leaks, and the followers drop
+    the motions their leader cannot make: the couplers stay within the drive's 1 mm."""
+    cfg = tmp_path / "drive.yaml"
+    cfg.write_text(yaml.safe_dump(chain_config(
+        {"speed": 0.1, "length": 1.5, "curvature": [[0.0, 0.0], [0.5, 1.0], [1.0, 0.0]]},
+        start={"chain": ["m1", "m2", "m3"]})))
+    config = load_config(cfg)
+    rep = fuzz_run(config, cfg, tmp_path / "fuzz", n_garbage=200, n_hostile=400, seed=3,
+                   at_step=40, live=True)
+    assert not {n: p for n, p in rep["processes"].items() if p["crashed"]}
+    for r in rep["roles"]:
+        assert r.leaked == 0, (r.role, r.leaks[:5])
+    assert rep["exit_code"] == 0, rep["stderr"]
+    drive = rep["summary"]["phases"][0]
+    assert drive["kind"] == "drive" and drive["ok"], drive
+    assert drive["drive"]["max_gap"] < 1e-3
     assert not left_running(tmp_path / "fuzz")
