@@ -20,7 +20,13 @@ from artpark_protocol.messages import (
     Tick,
     encode,
 )
-from artpark_protocol.security import Credentials, acl_config, write_credentials
+from artpark_protocol.security import (
+    Credentials,
+    acl_config,
+    new_credentials,
+    write_credentials,
+    write_dictionary,
+)
 from artpark_protocol.transport import open_session
 
 
@@ -136,6 +142,59 @@ def test_the_acl_gives_each_module_only_its_own_keys():
                     "put" in rules[r]["messages"] and rules[r]["flows"] == ["ingress"]):
                 assert p["subjects"] == ["recorder"], r
                 assert rules[r]["key_exprs"] == ["artpark/s/recorder/progress"]
+
+
+def test_a_module_can_neither_answer_nor_ask_the_queries_of_another(tmp_path):
+    """The two queries of a resume, on a hub with the swarm's own credentials and access
+    control (real zenoh on loopback): m2's credentials serve m3's resume key (pretending to be
+    the coordinator) and m3's status key (pretending to be m3), and ask both. m3's resume query
+    gets the hub's answer and never m2's, the hub's status query m3's and never m2's, and m2's
+    own queries (from a session of their own: a session answers its own queries itself, without
+    the hub) get no answer at all."""
+    import socket
+
+    import zenoh
+
+    from artpark_protocol.config import ZenohSettings
+
+    ids = ["m1", "m2", "m3"]
+    keys = KeySpace("s")
+    creds = {m: new_credentials(m) for m in ids}
+    for m, c in creds.items():
+        write_credentials(tmp_path / f"{m}.cred", c)
+    write_dictionary(tmp_path / "dictionary", list(creds.values()))
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"], dictionary=tmp_path / "dictionary")
+
+    def member(m: str) -> zenoh.Session:
+        return open_session(z.model_copy(update={"credentials": tmp_path / f"{m}.cred"}))
+
+    def serve(session: zenoh.Session, key: str, answer: bytes) -> None:
+        session.declare_queryable(key, lambda query: query.reply(query.key_expr, answer))
+
+    def answers(session: zenoh.Session, key: str) -> list[bytes]:
+        return [r.ok.payload.to_bytes() for r in session.get(key, timeout=0.5)
+                if r.ok is not None]
+
+    with open_session(z, hub=True, acl=acl_config(keys, ids)) as hub, \
+            member("m2") as m2, member("m2") as m2_asks, member("m3") as m3:
+        serve(hub, keys.resume_all, b"the coordinator")
+        serve(m3, keys.status("m3"), b"m3 itself")
+        serve(m2, keys.resume("m3"), b"m2 as the coordinator")
+        serve(m2, keys.status("m3"), b"m2 as m3")
+        deadline = time.monotonic() + 20.0
+        resumed: list[bytes] = []
+        status: list[bytes] = []
+        while not (resumed and status):  # until the honest answers come: the paths are open
+            assert time.monotonic() < deadline, (resumed, status)
+            resumed, status = answers(m3, keys.resume("m3")), answers(hub, keys.status("m3"))
+        for _ in range(3):  # and a few rounds more, once the forgers had time to be heard
+            assert answers(m3, keys.resume("m3")) == [b"the coordinator"]
+            assert answers(hub, keys.status("m3")) == [b"m3 itself"]
+            assert answers(m2_asks, keys.resume("m3")) == []
+            assert answers(m2_asks, keys.status("m3")) == []
 
 
 def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
