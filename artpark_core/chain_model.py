@@ -103,22 +103,6 @@ def rear_motion(v: float, psidot: float, omega: float, phi: float, params: Robot
     return v * math.cos(phi) + params.l1 * psidot * math.sin(phi), psidot - omega
 
 
-def rear_motion_bound(params: RobotParams) -> tuple[float, float] | None:
-    """The largest |v_r| and |ψ̇_r| of :func:`rear_motion` a module can reach within its limits
-    (|v| ≤ v_max, |ω| ≤ ω_max, |φ| ≤ φ_max), or None without all three (nothing bounds them).
-
-    From eq. 3, |ψ̇| ≤ (v_max s + l2 ω_max) / (l2 + l1 cos φ_max) =: ψ̇_max with s = sin φ_max
-    (1 for φ_max ≥ π/2; the denominator is positive, :class:`RobotParams` sees to it); then
-    |v_r| ≤ v_max + l1 ψ̇_max s and |ψ̇_r| ≤ ψ̇_max + ω_max. A bound, not the exact maximum."""
-    lim = params.limits
-    v_max, w_max, phi_max = lim.v_max, lim.omega_max, lim.phi_max
-    if v_max is None or w_max is None or phi_max is None:
-        return None
-    s = math.sin(phi_max) if phi_max < math.pi / 2 else 1.0
-    psidot_max = (v_max * s + params.l2 * w_max) / (params.l2 + params.l1 * math.cos(phi_max))
-    return v_max + params.l1 * psidot_max * s, psidot_max + w_max
-
-
 @dataclass(frozen=True)
 class Motion:
     """What every module does at one instant: commands (n, 2) [v, ω], front heading rates

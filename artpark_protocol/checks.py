@@ -38,8 +38,7 @@ kind                      rule
                           carried by a tick not of an earlier step
 ``implausible_motion``    P moved farther than the module's top speed allows since its last
                           accepted state (φ: its top joint rate); a leader's motion likewise for
-                          its q, and its rear axle's speed and rear heading rate within what its
-                          limits allow (:attr:`Bounds.rear`)
+                          its q
 ========================  =========================================================================
 
 Speeds: a module's top speed is its ``limits.v_max``; a module without one is trusted up to
@@ -51,11 +50,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from artpark_core.chain_model import rear_motion_bound
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, RECORDER
 from artpark_protocol.messages import (
@@ -137,9 +135,6 @@ class Bounds:
     """(x_min, y_min, x_max, y_max) [m]"""
     drives: frozenset[int] = frozenset()
     """the indices of the scenario's drive phases"""
-    rear: dict[str, tuple[float, float]] = field(default_factory=dict)
-    """each module's top rear-axle speed [m/s] and rear heading rate [rad/s]
-    (:func:`~artpark_core.chain_model.rear_motion_bound`; absent: no limits bound them)"""
 
     @classmethod
     def of(cls, config: SwarmConfig) -> Bounds:
@@ -159,7 +154,6 @@ class Bounds:
                      for m, r in robots.items()},
             world=(min(xs) - reach, min(ys) - reach, max(xs) + reach, max(ys) + reach),
             drives=frozenset(j for j, p in enumerate(config.scenario or []) if p.kind == "drive"),
-            rear={m: top for m, r in robots.items() if (top := rear_motion_bound(r)) is not None},
         )
 
     def in_world(self, x: float, y: float) -> bool:
@@ -465,14 +459,11 @@ def check_motion(prev: ModuleState | None, new: ModuleState | Motion, b: Bounds)
 
 
 def check_towing(prev: ModuleState | None, motion: Motion, b: Bounds) -> None:
-    """:data:`IMPLAUSIBLE` unless a leader's ``motion``, which moves its follower, is one the
-    leader can make: its q as its states must be (:func:`check_motion` from ``prev``, its last
-    accepted state), its rear axle's speed and rear heading rate within :attr:`Bounds.rear`."""
+    """:data:`IMPLAUSIBLE` unless a leader's ``motion``, which moves its follower, starts where
+    the leader can be: its q as its state of that step must be (:func:`check_motion` from
+    ``prev``, its last accepted state). Its rear axle's motion is not bounded: it is the
+    leader's command before its plant clips it, which honest chains do take beyond what the
+    limits allow (a towed module asks of its joint what the pin demands; 32 modules: a rear
+    heading rate of 3.6 rad/s against 3.4 that v_max, ω_max, φ_max give), and whatever it asks
+    of the follower, the follower's own plant clips to the follower's limits."""
     check_motion(prev, motion, b)
-    top = b.rear.get(motion.module)
-    if top is None:
-        return
-    (v_r, rate), (v_top, rate_top) = motion.rear, top
-    if abs(v_r) > _slack(v_top) or abs(rate) > _slack(rate_top):
-        raise Rejected(IMPLAUSIBLE, f"{_who(motion)}: rear axle at {v_r:.6g} m/s turning "
-                                    f"{rate:.6g} rad/s (at most {v_top:.6g}, {rate_top:.6g})")

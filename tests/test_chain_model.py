@@ -147,34 +147,3 @@ def test_poses_and_the_chain_state_round_trip(values):
     for i in range(3):  # the couplers meet
         assert np.hypot(*(front_coupler(q[i + 1], P) - rear_coupler(q[i], P))) < 1e-12
 
-
-@settings(max_examples=300, deadline=None)
-@given(st.floats(0.05, 0.2), st.floats(0.05, 0.2), st.floats(0.05, 1.0), st.floats(0.1, 3.0),
-       st.floats(10.0, 120.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
-def test_rear_motion_stays_within_its_bound(l1, l2, v_max, w_max, phi_deg, sv, sw, sphi):
-    """Any (v, ω, φ) within the limits: the rear axle's |v_r| and |ψ̇_r| of rear_motion within
-    rear_motion_bound (what a follower accepts of its leader's motion)."""
-    if l2 + l1 * math.cos(math.radians(phi_deg)) < 0.02:
-        return  # (at or near eq. 3's singularity, which RobotParams refuses)
-    params = RobotParams(l1=l1, l2=l2, limits=Limits(v_max=v_max, omega_max=w_max,
-                                                      phi_max_deg=phi_deg))
-    v, omega, phi = v_max * sv, w_max * sw, math.radians(phi_deg) * sphi
-    psidot = cm.heading_rate(phi, v, omega, l1, l2)
-    v_r, rate = cm.rear_motion(v, psidot, omega, phi, params)
-    v_top, rate_top = cm.rear_motion_bound(params)
-    assert abs(v_r) <= v_top * (1 + 1e-12) and abs(rate) <= rate_top * (1 + 1e-12)
-
-
-def test_the_rear_motion_bound_is_near_what_the_limits_reach_and_absent_without_them():
-    """At φ = φ_max, v = v_max, ω = ω_max the rear axle runs within v_max (1 − cos φ_max) of
-    the speed bound (the bound takes cos φ = 1 for the first term); without a limit nothing
-    bounds it."""
-    params = RobotParams()
-    phi, v, omega = params.limits.phi_max, params.limits.v_max, params.limits.omega_max
-    psidot = cm.heading_rate(phi, v, omega, params.l1, params.l2)
-    v_r, rate = cm.rear_motion(v, psidot, omega, phi, params)
-    v_top, rate_top = cm.rear_motion_bound(params)
-    assert v_top - v_r == pytest.approx(v * (1 - math.cos(phi)))
-    assert 0 < rate < rate_top
-    assert cm.rear_motion_bound(RobotParams(limits=Limits.none())) is None
-    assert cm.rear_motion_bound(RobotParams(limits=Limits(v_max=0.3, omega_max=None))) is None

@@ -432,31 +432,23 @@ def test_thousands_of_random_messages_are_rejected_or_sensible_never_a_crash():
 
 
 
-def test_a_leaders_motion_is_one_it_can_make():
+def test_a_leaders_motion_starts_where_the_leader_can_be():
     """check_towing: a leader's motion (it moves its follower) has its q within reach of the
-    leader's last state, as a state must, and its rear axle within the leader's limits
-    (v_max 0.3 m/s, ω_max 1 rad/s, φ_max 60°: |v_r| ≤ 0.508 m/s, |ψ̇_r| ≤ 3.40 rad/s)."""
+    leader's last state, as a state must; its rear axle's motion is not bounded (a command
+    that the plants clip)."""
     prev = state("m1", step=39, q=[0.5, 0.2, 0.1, 0.0], phase="docked", leader=None,
                  docked_to="m2")
-    v_top, rate_top = B.rear["m1"]
-    assert (v_top, rate_top) == pytest.approx((0.5077, 3.3987), abs=1e-4)
 
     def motion(rear: list[float], q: list[float] | None = None, step: int = 40) -> Motion:
         return Motion(**h("m1", step), q=q or [0.5, 0.2, 0.1, 0.0], rear=rear)
 
     assert kind(C.check_towing, prev, motion([0.3, -0.4]), B) is None
-    assert kind(C.check_towing, prev, motion([-v_top, rate_top]), B) is None  # the bound itself
-    assert kind(C.check_towing, prev, motion([0.6, 0.0]), B) == C.IMPLAUSIBLE
-    assert kind(C.check_towing, prev, motion([1e8, 0.0]), B) == C.IMPLAUSIBLE
-    assert kind(C.check_towing, prev, motion([0.1, -3.5]), B) == C.IMPLAUSIBLE
+    assert kind(C.check_towing, prev, motion([0.25, 3.6]), B) is None  # (seen in 32 modules)
+    assert kind(C.check_towing, prev, motion([0.1, 0.0], q=[0.51, 0.2, 0.1, 0.0]), B) is None
     assert kind(C.check_towing, prev, motion([0.1, 0.0], q=[0.52, 0.2, 0.1, 0.0]),
-                B) == C.IMPLAUSIBLE  # P 2 cm from its last state in one step
+                B) == C.IMPLAUSIBLE  # P 2 cm from its last state in one step (at most 1.5)
     assert kind(C.check_towing, prev, motion([0.1, 0.0], q=[0.5, 0.2, 0.1, 0.06]),
-                B) == C.IMPLAUSIBLE  # the joint 0.06 rad in one step
+                B) == C.IMPLAUSIBLE  # the joint 0.06 rad in one step (at most 0.05)
     assert kind(C.check_towing, prev, motion([0.1, 0.0], step=39), B) == C.STALE
-    free = C.Bounds.of(SwarmConfig.model_validate({
-        "swarm": "s", "sim": {"duration": 10.0, "control_period": 0.05, "dt": 0.01},
-        "controller": {"name": "docking"}, "robot": {"limits": {"v_max": None}},
-        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0.2}]}))
-    assert "m1" not in free.rear
-    assert kind(C.check_towing, prev, motion([50.0, 0.0]), free) is None  # no limit, no bound
+    assert kind(C.check_towing, None, motion([0.1, 0.0], q=[0.0, 0.0, 0.1, 0.0], step=1),
+                B) is None  # nothing heard of it yet: from its start

@@ -32,8 +32,8 @@ def test_every_role_fuzzes_and_nothing_changes(tmp_path):
 def test_a_faulty_leaders_live_forgeries_do_not_pull_the_chain_apart(tmp_path):
     """Mid-drive (from step 40, the chain 0.2 m on its way) every role floods every key with
     hostile messages at the live step too: from a module's credentials on its own keys that is
-    a faulty module, its forged motions telling its follower its rear axle runs at 1e8 m/s, or
-    that it stands where it started. Nothing crashes, nothing leaks, and the followers drop
+    a faulty module, its forged motions telling its follower that it stands where it started
+    (its rear axle at 1e8 m/s, say). Nothing crashes, nothing leaks, and the followers drop
     the motions their leader cannot make: the couplers stay within the drive's 1 mm."""
     cfg = tmp_path / "drive.yaml"
     cfg.write_text(yaml.safe_dump(chain_config(

@@ -566,10 +566,9 @@ def test_a_follower_wakes_for_and_keeps_its_leaders_motion_only():
 
 def test_a_follower_drops_a_motion_its_leader_cannot_make_and_takes_the_honest_one():
     """Real zenoh on loopback. Forgeries on the leader's motion key for the step the follower
-    waits for — its rear axle at 1e8 m/s (within decode's bounds), at 1 m/s (beyond what
-    v_max = 0.3 allows), turning at 50 rad/s, or its P half a metre from its last state the
-    Ticks brought — are dropped as implausible, and the honest motion sent after them is the
-    one the follower takes."""
+    waits for — the leader's P half a metre from its last state the Ticks brought, or its
+    joint turned 0.3 rad in a step — are dropped as implausible, and the honest motion sent
+    after them is the one the follower takes."""
     import socket
     import time
 
@@ -597,8 +596,8 @@ def test_a_follower_drops_a_motion_its_leader_cannot_make_and_takes_the_honest_o
         return encode(Motion(swarm="s", module="m1", step=step, sim_time=step * 0.05, q=at,
                              rear=rear))
 
-    forged = [motion(40, [1e8, 0.0]), motion(40, [1.0, 0.0]), motion(40, [0.1, 50.0]),
-              motion(40, [0.1, 0.0], at=[0.0, 0.2, 0.1, 0.0])]
+    forged = [motion(40, [0.1, 0.0], at=[0.0, 0.2, 0.1, 0.0]),
+              motion(40, [0.1, 0.0], at=[0.5, 0.2, 0.1, 0.3])]
     drops: list[tuple[str, str]] = []
 
     def dropped(key: str, exc: ValueError) -> None:
