@@ -205,9 +205,8 @@ class _Clock:
 
     def __init__(self, config: SwarmConfig, credentials: Path) -> None:
         self.step = 0
-        self._keys = KeySpace(config.swarm)
         self._session = _session(config, credentials)
-        self._session.declare_subscriber(self._keys.clock, self._on_tick)
+        self._session.declare_subscriber(KeySpace(config.swarm).clock, self._on_tick)
 
     def _on_tick(self, sample: Any) -> None:
         try:

@@ -8,9 +8,10 @@ follower, and so on down the chain, one message per link and step (vehicle to ve
 
 A leader's motion moves its follower's truth, so it is checked as the leader's states are
 (:func:`~artpark_protocol.checks.check_towing`): its q within reach of the leader's last state
-the Ticks brought (:class:`~modules.leader_state.StateCache`), its rear axle within the leader's
-limits. One that is not — a faulty leader's, or a forgery with the leader's credentials — is
-dropped and the follower keeps waiting for one that is.
+the Ticks brought (:class:`~modules.leader_state.StateCache`). One that is not — a faulty
+leader's, or a forgery with the leader's credentials — is dropped and the follower keeps
+waiting for one that is. Its rear axle's numbers are a command, which the follower's plant
+clips to the follower's limits.
 """
 
 from __future__ import annotations
