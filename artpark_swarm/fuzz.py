@@ -7,7 +7,11 @@ random JSON, mutated valid messages) and well-formed hostile messages (:func:`ho
 models with absurd numbers, unknown ids, far-off steps or the live step, markup in text) to every
 key of the swarm that carries a payload; it also tries to connect without credentials. The
 attack begins once the swarm steps, or at a given step (``at_step``: a chain's drive, say, whose
-followers listen to their leaders' motion). An observer session records what got
+followers listen to their leaders' motion). With ``kill_coordinator_mid`` the coordinator (the
+hub) is SIGKILLed halfway through the middle role's flood, which goes on until the restarted
+coordinator has ticked :data:`RESUMED_STEPS` steps: the sessions reconnect by themselves, as the
+modules' do, so the flood meets the new coordinator from its first moment — while it asks the
+modules for their status, resumes the run and steps on. An observer session records what got
 through where the role may not publish (a leak). The result is compared with an undisturbed run
 of the same config and seed (:func:`clean_run`): same chain, same docks.
 """
@@ -18,6 +22,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -54,8 +59,12 @@ from artpark_protocol.messages import (
     encode,
 )
 from artpark_protocol.transport import open_session
+from artpark_swarm.chaos import count_restarts, instances, of_run
 
 UNAUTHENTICATED = "unauthenticated"
+RESUMED_STEPS = 20
+"""With a coordinator killed mid-flood: the flood goes on until the new one ticked this many
+steps beyond the step of the kill."""
 
 
 @dataclass
@@ -194,6 +203,15 @@ def _session(config: SwarmConfig, credentials: Path | None, timeout: float = 5.0
     return open_session(z)
 
 
+def kill_coordinator(out: Path) -> int:
+    """SIGKILL the run's live coordinator (checked to be this run's process); its pid."""
+    for p in reversed(instances(json.loads((out / "run.json").read_text()))):
+        if p["role"] == COORDINATOR and p["end"] is None and of_run(p["pid"], out):
+            os.kill(p["pid"], signal.SIGKILL)
+            return p["pid"]
+    raise RuntimeError("no live coordinator to kill")
+
+
 def _roles(config: SwarmConfig) -> Iterator[str]:
     yield from config.module_ids
     yield RECORDER
@@ -221,11 +239,14 @@ class _Clock:
 
 def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: int,
              n_hostile: int, seed: int, realtime: float = 1.0, timeout: float = 300.0,
-             at_step: int = 0, live: bool = False) -> dict[str, Any]:
+             at_step: int = 0, live: bool = False,
+             kill_coordinator_mid: bool = False) -> dict[str, Any]:
     """Run the swarm under attack; the report (see the module doc). The attack starts once the
     clock has passed ``at_step``; ``live``: hostile messages may also carry the live step (and
     the next) — from a module's credentials on its own keys that is a faulty module, which may
-    change the result but must crash nothing."""
+    change the result but must crash nothing. ``kill_coordinator_mid``: the coordinator is
+    killed halfway through the middle role's flood (the report's ``killed``: its pid, the step
+    then and the wall seconds until the new one ticked; ``restarts``: the run's restarts)."""
     import zenoh
 
     rng = np.random.default_rng(seed)
@@ -235,6 +256,8 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
     up = subprocess.Popen(up_command(config_path, out, "--realtime", str(realtime)),
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     reports: list[RoleReport] = []
+    killed: dict[str, Any] | None = None
+    t_kill = 0.0
     wall0 = time.monotonic()
     try:
         log = out / "logs" / "coordinator.log"
@@ -252,17 +275,31 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
             reports.append(RoleReport(UNAUTHENTICATED, connected=False))
         with _session(config, secrets / f"{LAUNCHER}.cred") as observer:
             seen = observer.declare_subscriber(keys.all, zenoh.handlers.FifoChannel(1 << 20))
-            for role in _roles(config):
+            roles = list(_roles(config))
+            kill_in = roles[len(roles) // 2] if kill_coordinator_mid else None
+            n = n_garbage + n_hostile
+            for role in roles:
                 rep = RoleReport(role, connected=True)
                 sent: set[bytes] = set()
                 with _session(config, secrets / f"{role}.cred") as s:
-                    for i in range(n_garbage + n_hostile):
+                    i = 0
+                    while i < n or (killed is not None and killed["resumed_after"] is None):
+                        if role == kill_in and i == n // 2:
+                            killed = {"pid": kill_coordinator(out), "step": clock.step,
+                                      "resumed_after": None}
+                            t_kill = time.monotonic()
+                        if (killed is not None and killed["resumed_after"] is None
+                                and clock.step > killed["step"] + RESUMED_STEPS):
+                            killed["resumed_after"] = round(time.monotonic() - t_kill, 2)
+                        elif (killed is not None and killed["resumed_after"] is None
+                              and time.monotonic() - t_kill > timeout):
+                            raise RuntimeError("the killed coordinator's run did not resume")
                         key = targets[int(rng.integers(0, len(targets)))]
                         allowed = may_publish(role, key, keys)
                         # (the live step only where the access control lets the role through:
                         # elsewhere it could only make a payload a real process sends too —
                         # a Progress is all header — and pass for a leak)
-                        payload = (garbage(rng, valid) if i < n_garbage
+                        payload = (garbage(rng, valid) if i % n < n_garbage
                                    else hostile(rng, config, role, key,
                                                 live=clock.step if live and allowed else None))
                         s.put(key, payload)
@@ -271,6 +308,7 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
                         rep.sent += 1
                         if i % 200 == 199:
                             time.sleep(0.01)  # a flood, not a denial of service
+                        i += 1
                 time.sleep(0.5)  # let the last ones arrive before judging
                 while (sample := seen.try_recv()) is not None:
                     key = str(sample.key_expr)
@@ -287,6 +325,8 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
     summary = json.loads(stdout) if stdout.strip() else {}
     return {"summary": summary, "exit_code": up.returncode, "stderr": stderr[-500:],
             "roles": reports, "processes": process_report(out, may_fail=live),
+            "killed": killed, "restarts": count_restarts(instances(json.loads(
+                (out / "run.json").read_text()))),
             "wall_time": time.monotonic() - wall0}
 
 

@@ -1,7 +1,7 @@
 """Fuzz bench: garbage and well-formed hostile messages on a live swarm, from every role.
 
     python bench/fuzz_bus.py [--config configs/3mod.yaml] [--garbage 10000] [--hostile 1000]
-                             [--seed 7] [--at-step N] [--live] [--json]
+                             [--seed 7] [--at-step N] [--live] [--kill-coordinator] [--json]
 
 From a session with the credentials of each role in turn (every module, the recorder, the
 launcher) it sends ``--garbage`` garbage and ``--hostile`` well-formed hostile messages to the
@@ -12,7 +12,10 @@ and seed. ``--at-step N`` starts the attack once the clock has passed step N (fo
 ``configs/drive.yaml``, say, in the chain's drive, when followers take their leaders' motion).
 ``--live``: hostile messages may carry the live step too — from a module's credentials on its own
 keys that is a faulty module, so the result may change; nothing may crash, and the bench then
-passes on no crash and nothing left running. Loopback only; every process it starts is stopped.
+passes on no crash and nothing left running. ``--kill-coordinator``: the coordinator (the hub)
+is SIGKILLed before the middle role's flood; ``up`` restarts it, and the roles after it flood the
+bus while the new coordinator gathers the modules' status and resumes the run (the result must
+still equal the undisturbed run's). Loopback only; every process it starts is stopped.
 """
 
 from __future__ import annotations
@@ -27,7 +30,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from artpark_protocol.config import load_config  # noqa: E402
-from artpark_swarm.fuzz import clean_run, comparable, fuzz_run, left_running  # noqa: E402
+from artpark_swarm.fuzz import (  # noqa: E402
+    RESUMED_STEPS,
+    clean_run,
+    comparable,
+    fuzz_run,
+    left_running,
+)
 
 
 def main() -> int:
@@ -39,6 +48,8 @@ def main() -> int:
     ap.add_argument("--at-step", type=int, default=0, help="attack once the clock passed it")
     ap.add_argument("--live", action="store_true",
                     help="hostile messages at the live step too (a faulty member)")
+    ap.add_argument("--kill-coordinator", action="store_true",
+                    help="kill the coordinator mid-attack (up restarts it)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     config = load_config(args.config)
@@ -47,7 +58,7 @@ def main() -> int:
         clean = clean_run(args.config, t / "clean")
         rep = fuzz_run(config, args.config, t / "fuzz", n_garbage=args.garbage,
                        n_hostile=args.hostile, seed=args.seed, at_step=args.at_step,
-                       live=args.live)
+                       live=args.live, kill_coordinator_mid=args.kill_coordinator)
         same = comparable(rep["summary"]) == comparable(clean)
         alive = left_running(t / "fuzz")
     out = {
@@ -59,6 +70,10 @@ def main() -> int:
         "roles": [{"role": r.role, "connected": r.connected, "sent": r.sent, "leaked": r.leaked}
                   for r in rep["roles"]],
         "crashes": sum(p["crashed"] for p in rep["processes"].values()),
+        "killed": rep["killed"], "restarts": rep["restarts"],
+        "phases": [{"kind": ph.get("kind"), "ok": ph.get("ok"),
+                    "max_gap": (ph.get("drive") or {}).get("max_gap")}
+                   for ph in rep["summary"].get("phases") or []],
         "wall_time": round(rep["wall_time"], 1),
     }
     if args.json:
@@ -76,6 +91,15 @@ def main() -> int:
     for r in out["roles"]:
         print(f"| {r['role']} | {'yes' if r['connected'] else 'refused'} | {r['sent']} | "
               f"{r['leaked']} |")
+    if rep["killed"]:
+        k = rep["killed"]
+        print(f"\ncoordinator (pid {k['pid']}) killed at step {k['step']} mid-flood; the new one "
+              f"{RESUMED_STEPS} steps on after {k['resumed_after']} s; restarts in the run: "
+              f"{rep['restarts']}")
+    for ph in out["phases"]:
+        gap = (f", couplers at most {1e3 * ph['max_gap']:.3f} mm apart"
+               if ph.get("max_gap") is not None else "")
+        print(f"phase {ph['kind']}: {'ok' if ph['ok'] else 'FAILED'}{gap}")
     print(f"\ncrashes: {out['crashes']}; result equals the undisturbed run: "
           f"{'yes' if same else 'NO'}; exit code {rep['exit_code']}; "
           f"left running: {alive or 'none'}")

@@ -29,6 +29,28 @@ def test_every_role_fuzzes_and_nothing_changes(tmp_path):
     assert not left_running(tmp_path / "fuzz")
 
 
+def test_a_coordinator_killed_mid_flood_resumes_the_run_unchanged(tmp_path):
+    """The coordinator (the hub) is killed halfway through a module's flood, which goes on while
+    ``up`` restarts it: the new coordinator gathers the modules' status and resumes the run under
+    the flood, the later roles flood it too. It is restarted once and resumes, nothing crashes,
+    nothing leaks, and the chain, docks and steps are the undisturbed run's."""
+    cfg = write_config(tmp_path)
+    config = load_config(cfg)
+    clean = clean_run(cfg, tmp_path / "clean")
+    rep = fuzz_run(config, cfg, tmp_path / "fuzz", n_garbage=300, n_hostile=100, seed=11,
+                   kill_coordinator_mid=True)
+    assert rep["exit_code"] == 0, rep["stderr"]
+    assert rep["restarts"] == 1
+    assert rep["killed"] is not None and rep["killed"]["resumed_after"] is not None
+    roles = {r.role: r for r in rep["roles"]}
+    assert roles["m3"].sent > 400  # (the killed coordinator's role flooded until it resumed)
+    for name, r in roles.items():
+        assert r.leaked == 0, (name, r.leaks[:5])
+    assert not {n: p for n, p in rep["processes"].items() if p["crashed"]}
+    assert comparable(rep["summary"]) == comparable(clean)
+    assert not left_running(tmp_path / "fuzz")
+
+
 def test_a_faulty_leaders_live_forgeries_do_not_pull_the_chain_apart(tmp_path):
     """Mid-drive (from step 40, the chain 0.2 m on its way) every role floods every key with
     hostile messages at the live step too: from a module's credentials on its own keys that is
