@@ -5,9 +5,10 @@ loopback), waits until it is stepping, and then, from a session holding the cred
 role — every module, the recorder, the launcher — sends garbage (:func:`garbage`: random bytes,
 random JSON, mutated valid messages) and well-formed hostile messages (:func:`hostile`: valid
 models with absurd numbers, unknown ids, far-off steps or the live step, markup in text) to every
-key of the swarm that carries a payload; it also tries to connect without credentials. The
-attack begins once the swarm steps, or at a given step (``at_step``: a chain's drive, say, whose
-followers listen to their leaders' motion). With ``kill_coordinator_mid`` the coordinator (the
+key of the swarm that carries a payload; it also tries to connect without credentials (and
+again once a killed hub's successor has resumed). The attack begins once the swarm steps, or at
+a given step (``at_step``: a chain's drive, say, whose followers listen to their leaders'
+motion). With ``kill_coordinator_mid`` the coordinator (the
 hub) is SIGKILLed halfway through the middle role's flood, which goes on until the restarted
 coordinator has ticked :data:`RESUMED_STEPS` steps: the sessions reconnect by themselves, as the
 modules' do, so the flood meets the new coordinator from its first moment — while it asks the
@@ -62,6 +63,7 @@ from artpark_protocol.transport import open_session
 from artpark_swarm.chaos import count_restarts, instances, of_run
 
 UNAUTHENTICATED = "unauthenticated"
+RESTARTED_HUB_UNAUTHENTICATED = "unauthenticated, restarted hub"
 RESUMED_STEPS = 20
 """With a coordinator killed mid-flood: the flood goes on until the new one ticked this many
 steps beyond the step of the kill."""
@@ -203,6 +205,17 @@ def _session(config: SwarmConfig, credentials: Path | None, timeout: float = 5.0
     return open_session(z)
 
 
+def _unauthenticated(config: SwarmConfig, name: str) -> RoleReport:
+    """Whether a session without credentials gets in (it must not)."""
+    import zenoh
+
+    try:
+        _session(config, None, timeout=1.0).close()
+        return RoleReport(name, connected=True)
+    except zenoh.ZError:
+        return RoleReport(name, connected=False)
+
+
 def kill_coordinator(out: Path) -> int:
     """SIGKILL the run's live coordinator (checked to be this run's process); its pid."""
     for p in reversed(instances(json.loads((out / "run.json").read_text()))):
@@ -268,11 +281,7 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
         clock = _Clock(config, secrets / f"{LAUNCHER}.cred")
         _wait(lambda: clock.step > at_step or up.poll() is not None, timeout,
               f"step {at_step}")
-        try:
-            _session(config, None, timeout=1.0).close()
-            reports.append(RoleReport(UNAUTHENTICATED, connected=True))
-        except zenoh.ZError:
-            reports.append(RoleReport(UNAUTHENTICATED, connected=False))
+        reports.append(_unauthenticated(config, UNAUTHENTICATED))
         with _session(config, secrets / f"{LAUNCHER}.cred") as observer:
             seen = observer.declare_subscriber(keys.all, zenoh.handlers.FifoChannel(1 << 20))
             roles = list(_roles(config))
@@ -316,6 +325,8 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
                         rep.leaked += 1
                         rep.leaks.append(key)
                 reports.append(rep)
+        if killed is not None:  # the restarted hub must shut strangers out as the first did
+            reports.append(_unauthenticated(config, RESTARTED_HUB_UNAUTHENTICATED))
         clock.close()
         stdout, stderr = up.communicate(timeout=timeout)
     finally:

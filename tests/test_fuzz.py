@@ -8,7 +8,14 @@ from test_drive import chain_config
 from test_swarm import write_config
 
 from artpark_protocol.config import load_config
-from artpark_swarm.fuzz import clean_run, comparable, fuzz_run, left_running
+from artpark_swarm.fuzz import (
+    RESTARTED_HUB_UNAUTHENTICATED,
+    UNAUTHENTICATED,
+    clean_run,
+    comparable,
+    fuzz_run,
+    left_running,
+)
 
 
 def test_every_role_fuzzes_and_nothing_changes(tmp_path):
@@ -43,6 +50,8 @@ def test_a_coordinator_killed_mid_flood_resumes_the_run_unchanged(tmp_path):
     assert rep["restarts"] == 1
     assert rep["killed"] is not None and rep["killed"]["resumed_after"] is not None
     roles = {r.role: r for r in rep["roles"]}
+    assert not roles[UNAUTHENTICATED].connected
+    assert not roles[RESTARTED_HUB_UNAUTHENTICATED].connected
     assert roles["m3"].sent > 400  # (the killed coordinator's role flooded until it resumed)
     for name, r in roles.items():
         assert r.leaked == 0, (name, r.leaks[:5])
