@@ -17,6 +17,7 @@ clips to the follower's limits.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -27,20 +28,23 @@ from artpark_protocol.runtime import Backoff, Doorbell, StopFlag
 from modules.leader_state import StateCache
 
 FIFO = 256
-"""Motion messages held until taken."""
+"""Motion messages held per module until taken (beyond it its oldest are let go)."""
 
 
 class ChainFollower:
     """The leader's motion messages (``follow``), by step. It listens to every module's motion
     from the start — a subscription declared only once the drive begins would miss the first
-    messages while the hub learns of it — and keeps its leader's: only those ring the loop's
-    bell, and only those are decoded and checked (the others are let go by their key), against
-    the leader's last state in ``cache`` too."""
+    messages while the hub learns of it, and a leader's first motion may come before its
+    follower knows it follows — and keeps its leader's: only those ring the loop's bell and are
+    decoded and checked, against the leader's last state in ``cache`` too; the others are let
+    go by their key. Each module's messages are queued apart, in zenoh's thread, each queue
+    dropping its oldest when full: a module's flood pushes out its own messages only, and
+    nothing fills a channel that zenoh's thread would then wait on (a full FIFO channel blocks
+    the thread that delivers everything else — the Ticks too: with every motion in one, a
+    module flooding its own motion key while the clock held froze every module)."""
 
     def __init__(self, session: Any, keys: KeySpace, bounds: Bounds, bell: Doorbell,
                  cache: StateCache) -> None:
-        import zenoh
-
         self.bounds = bounds
         self.cache = cache
         self.bell = bell
@@ -48,14 +52,21 @@ class ChainFollower:
         self.leader: str | None = None
         self._key: str | None = None
         """the leader's motion key (None: no leader)"""
-        self._sub = session.declare_subscriber(keys.motions, zenoh.handlers.FifoChannel(FIFO))
-        session.declare_subscriber(keys.motions, self._ring)
+        self._queues: dict[str, deque[bytes]] = {
+            keys.motion(m): deque(maxlen=FIFO) for m in sorted(bounds.modules)}
+        """per motion key of the run's modules, its payloads (others' keys are let go)"""
+        self._sub = session.declare_subscriber(keys.motions, self._take)
         self._got: dict[int, Motion] = {}
 
-    def _ring(self, sample: Any) -> None:
-        """(zenoh's callback thread) Wake the loop for the leader's motion only."""
-        if str(sample.key_expr) == self._key:  # (never, without a leader: the key is None)
-            self.bell.ring()
+    def _take(self, sample: Any) -> None:
+        """(zenoh's callback thread) Queue a motion by its sender; wake the loop for the
+        leader's."""
+        key = str(sample.key_expr)
+        queue = self._queues.get(key)
+        if queue is not None:
+            queue.append(sample.payload.to_bytes())
+            if key == self._key:  # (never, without a leader: the key is None)
+                self.bell.ring()
 
     def follow(self, leader: str | None) -> None:
         """Keep ``leader``'s messages from now on (None: no one's)."""
@@ -82,12 +93,15 @@ class ChainFollower:
 
     def drain(self, dropped: Callable[[str, ValueError], None]) -> None:
         """Take the queued messages (the leader's kept, the others' let go)."""
-        while (sample := self._sub.try_recv()) is not None:
-            key = str(sample.key_expr)
-            if key != self._key:  # another module's (or no leader: the key is None)
-                continue
+        for other, waiting in self._queues.items():
+            if other != self._key:
+                waiting.clear()  # another module's (or no leader: the key is None)
+        key = self._key
+        queue = self._queues.get(key) if key is not None else None
+        while queue:
+            payload = queue.popleft()
             try:
-                msg = checked(key, sample.payload.to_bytes(), self.bounds)
+                msg = checked(key, payload, self.bounds)
                 if not isinstance(msg, Motion) or msg.module != self.leader:
                     continue
                 prev = self.cache.newest.get(msg.module)

@@ -618,3 +618,116 @@ def test_a_follower_drops_a_motion_its_leader_cannot_make_and_takes_the_honest_o
         got = follower.wait(40, 5.0, StopFlag(), dropped)
     assert got is not None and got.rear == [0.2, 0.5] and got.q == q
     assert drops == [(keys.motion("m1"), checks.IMPLAUSIBLE)] * len(forged)
+
+
+def test_a_flood_of_motions_cannot_freeze_a_module():
+    """Real zenoh on loopback, the follower on a client session as in a module. Nobody takes
+    the follower's messages (a module waiting while the clock holds), and another module then
+    its leader flood their motion keys, 4 × the follower's queue each: a Tick sent after them
+    still reaches the module's clock subscriber, and the leader's honest motion after the flood
+    is taken. (With every module's motion in a FIFO channel, the full channel blocked zenoh's
+    thread, and the Tick never came.)"""
+    import socket
+    import time
+
+    import zenoh
+
+    from artpark_protocol.config import ZenohSettings
+    from artpark_protocol.keys import KeySpace
+    from artpark_protocol.messages import Motion, Tick, encode
+    from artpark_protocol.runtime import Doorbell, StopFlag
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import FIFO, ChainFollower
+
+    c = SwarmConfig.model_validate({
+        "swarm": "s", "controller": {"name": "docking"},
+        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0},
+                    {"id": "m3", "x": -2, "y": 0}]})
+    bounds, keys = checks.Bounds.of(c), KeySpace("s")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+
+    def motion(m: str, step: int) -> bytes:
+        q = c.module(m).q0()
+        return encode(Motion(swarm="s", module=m, step=step, sim_time=step * 0.05,
+                             q=[float(x) for x in q], rear=[0.1, 0.0]))
+
+    tick = encode(Tick(swarm="s", module="coordinator", step=1, sim_time=0.05))
+    with (open_session(z, hub=True), open_session(z) as module,
+          open_session(z) as flooder):
+        bell = Doorbell()
+        follower = ChainFollower(module, keys, bounds, bell, StateCache(c.module_ids, me="m2"))
+        follower.follow("m1")
+        clock = module.declare_subscriber(keys.clock, zenoh.handlers.FifoChannel(16))
+        block = zenoh.CongestionControl.BLOCK
+        pubs = {m: flooder.declare_publisher(keys.motion(m), congestion_control=block)
+                for m in ("m1", "m3")}
+        pub_clock = flooder.declare_publisher(keys.clock, congestion_control=block)
+        deadline = time.monotonic() + 10.0
+        while not bell.wait(0.05):  # until the flooder knows of the module's subscription
+            assert time.monotonic() < deadline, "no ring within 10 s"
+            pubs["m1"].put(motion("m1", 1))
+        for m in ("m3", "m1"):
+            for step in range(2, 2 + 4 * FIFO):
+                pubs[m].put(motion(m, step))
+        pub_clock.put(tick)
+        deadline = time.monotonic() + 5.0
+        while (got_tick := clock.try_recv()) is None:
+            assert time.monotonic() < deadline, "the Tick did not come within 5 s: frozen"
+            time.sleep(0.01)
+        assert got_tick.payload.to_bytes() == tick
+        honest = 2 + 4 * FIFO
+        assert honest <= bounds.max_steps
+        pubs["m1"].put(motion("m1", honest))
+        got = follower.wait(honest, 5.0, StopFlag(), lambda key, exc: None)
+    assert got is not None and got.module == "m1" and got.step == honest
+
+
+def test_a_leaders_motion_sent_before_its_follower_follows_is_kept():
+    """Real zenoh on loopback. A leader's first motion of a drive may come before its follower
+    has taken the Tick that makes it follow: it is kept until then (not let go on arrival)."""
+    import socket
+    import time
+
+    import zenoh
+
+    from artpark_protocol.config import ZenohSettings
+    from artpark_protocol.keys import KeySpace
+    from artpark_protocol.messages import Motion, Tick, encode
+    from artpark_protocol.runtime import Doorbell, StopFlag
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import ChainFollower
+
+    c = SwarmConfig.model_validate({
+        "swarm": "s", "controller": {"name": "docking"},
+        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}]})
+    bounds, keys = checks.Bounds.of(c), KeySpace("s")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+    q = [float(x) for x in c.module("m1").q0()]
+    tick = encode(Tick(swarm="s", module="coordinator", step=1, sim_time=0.05))
+    with (open_session(z, hub=True), open_session(z) as module, open_session(z) as leader):
+        follower = ChainFollower(module, keys, bounds, Doorbell(),
+                                 StateCache(c.module_ids, me="m2"))
+        clock = module.declare_subscriber(keys.clock, zenoh.handlers.FifoChannel(64))
+        pub_motion = leader.declare_publisher(keys.motion("m1"))
+        pub_clock = leader.declare_publisher(keys.clock)
+        deadline = time.monotonic() + 10.0
+        while clock.try_recv() is None:  # until the leader knows of the module's subscriptions
+            assert time.monotonic() < deadline, "no tick within 10 s"
+            pub_clock.put(tick)
+            time.sleep(0.05)
+        pub_motion.put(encode(Motion(swarm="s", module="m1", step=1, sim_time=0.05, q=q,
+                                     rear=[0.1, 0.0])))
+        marker = encode(Tick(swarm="s", module="coordinator", step=2, sim_time=0.1))
+        pub_clock.put(marker)  # (after the motion, on the same session: here once it is)
+        while (sample := clock.try_recv()) is None or sample.payload.to_bytes() != marker:
+            assert time.monotonic() < deadline, "no marker after the motion within 10 s"
+            time.sleep(0.01)
+        follower.follow("m1")  # the Tick of the drive's first step taken
+        got = follower.wait(1, 2.0, StopFlag(), lambda key, exc: None)
+    assert got is not None and got.module == "m1" and got.step == 1
