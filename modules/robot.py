@@ -288,12 +288,7 @@ class RobotSide:
                 self.backout_speed = a.distance / (self.backout * self.period)
                 self.phase = "undocking"
         elif a.task == "drive" and a.drive is not None:
-            spec = self.config.phases()[a.drive].spec
-            assert isinstance(spec, DrivePhase)  # (checks: a drive phase of the run)
-            self.drive, self.driven, self.drive_steps, self.kappa = spec, 0.0, 0, 0.0
-            robots = [self.config.robot_for(m) for m in self.config.module_ids]
-            limits = [r.limits.phi_max for r in robots if r.limits.phi_max is not None]
-            self.drive_kmax = max_curvature(min(limits), robots) if limits else math.inf
+            self._begin_drive(a.drive)
             if a.leader is None:
                 self.phase = "driving"
         elif a.task == "follow":
@@ -313,8 +308,20 @@ class RobotSide:
         if docked_to is not None:
             self.assignment = assignment
             self.phase, self.docked_to = "docked", docked_to
+            a = assignment
+            if a is not None and a.task == "drive" and a.drive is not None:
+                self._begin_drive(a.drive)  # (a follower: its leader's motion leads it)
             return []
         return self.assign(assignment) if assignment is not None else []
+
+    def _begin_drive(self, phase: int) -> None:
+        """Take up the run's drive phase ``phase`` (its spec; nothing driven yet)."""
+        spec = self.config.phases()[phase].spec
+        assert isinstance(spec, DrivePhase)  # (checks: a drive phase of the run)
+        self.drive, self.driven, self.drive_steps, self.kappa = spec, 0.0, 0, 0.0
+        robots = [self.config.robot_for(m) for m in self.config.module_ids]
+        limits = [r.limits.phi_max for r in robots if r.limits.phi_max is not None]
+        self.drive_kmax = max_curvature(min(limits), robots) if limits else math.inf
 
     def step(self, readings: Readings) -> tuple[np.ndarray, RobotView]:
         """The command (v, ω) for this step from its readings, and what the robot saw."""

@@ -275,6 +275,21 @@ def test_the_head_pursues_waypoints_to_the_last_one_within_what_the_chain_follow
         4.0 * 0.1 * 0.05 + 1e-9)  # eased: curvature_rate x speed x period
 
 
+def test_a_follower_restarted_mid_drive_drives_on_behind_its_leader():
+    """A follower's process lost mid-drive and restarted takes up its last state — docked, its
+    assignment the drive — and moves on its leader's motion at once, as the one before it did
+    (it had no drive to take up and failed its first step)."""
+    c = SwarmConfig.model_validate(chain_config({"length": 1, "circle": {"radius": 0.5}}))
+    f = RobotSide(c, "m2")
+    f.resume(drive_assignment(c, "m2", "m1"), "m1", ["m1", "m2", "m3", "m4"])
+    p = c.robot_for("m2")
+    u, _ = f.step(Readings(phi=0.1, coupler_angle=0.2, leader_rear=(0.1, 0.3)))
+    v, psidot = cm.follower_motion(0.1, 0.3, 0.2, p.rear_coupler, p.front_coupler)
+    assert u == pytest.approx([v, cm.joint_rate_for(psidot, v, 0.1, p)])
+    assert f.phase == "driving" and f.docked_to == "m1" and f.drive_steps == 1
+    assert f.rear == pytest.approx(cm.rear_motion(u[0], psidot, u[1], 0.1, p))
+
+
 def test_a_towed_follower_rides_on_its_leaders_motion_and_stands_without_it():
     """Task follow (assembly in parts): docked behind its leader, it moves as in a drive while
     its leader's motion comes, says so (phase driving), tells its own rear axle's motion to the
