@@ -1,5 +1,6 @@
-"""A module's pure parts: the world side's sensors, the robot side's decisions, the cache of
-leader and other modules' states (no processes, no network)."""
+"""A module's parts: the world side's sensors, the robot side's decisions, the cache of leader
+and other modules' states (no processes, no network), and its chain link on real zenoh on
+loopback (no processes)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ from artpark_core.kinematics import (
 )
 from artpark_core.sensing import bearings
 from artpark_protocol import checks
-from artpark_protocol.config import SwarmConfig
+from artpark_protocol.config import SwarmConfig, ZenohSettings
+from artpark_protocol.keys import KeySpace
 from artpark_protocol.messages import Assignment, ModuleState, Rejected
 from modules.leader_state import StateCache
 from modules.robot import VIA_REACHED, RobotSide
@@ -507,33 +509,43 @@ def test_a_staging_module_passes_its_via_points_in_order_then_waits_at_its_pose(
 
 
 
+def _row_on_loopback(n: int) -> tuple[SwarmConfig, checks.Bounds, KeySpace, ZenohSettings]:
+    """A run of ``n`` modules m1, m2, … in a row 1 m apart, its bounds and key space, and zenoh
+    settings on a free loopback port."""
+    import socket
+
+    c = SwarmConfig.model_validate({
+        "swarm": "s", "controller": {"name": "docking"},
+        "modules": [{"id": f"m{i + 1}", "x": -float(i), "y": 0} for i in range(n)]})
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    return c, checks.Bounds.of(c), KeySpace("s"), ZenohSettings(
+        listen=[f"tcp/127.0.0.1:{port}"])
+
+
+def _motion_at_start(c: SwarmConfig, m: str, step: int) -> bytes:
+    """Module ``m``'s motion of ``step``, standing where it started, its rear axle at 0.1 m/s."""
+    from artpark_protocol.messages import Motion, encode
+
+    q = [float(x) for x in c.module(m).q0()]
+    return encode(Motion(swarm="s", module=m, step=step, sim_time=step * 0.05, q=q,
+                         rear=[0.1, 0.0]))
+
+
 def test_a_follower_wakes_for_and_keeps_its_leaders_motion_only():
     """Real zenoh on loopback: the hub's ChainFollower hears every module's motion key, but its
     bell rings, and its queue keeps, only the leader's; with no leader nothing rings."""
-    import socket
     import time
 
-    from artpark_protocol.config import ZenohSettings
-    from artpark_protocol.keys import KeySpace
-    from artpark_protocol.messages import Motion, encode
     from artpark_protocol.runtime import Doorbell, StopFlag
     from artpark_protocol.transport import open_session
     from modules.chain_link import ChainFollower
 
-    c = SwarmConfig.model_validate({
-        "swarm": "s", "controller": {"name": "docking"},
-        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0},
-                    {"id": "m3", "x": -2, "y": 0}]})
-    bounds, keys = checks.Bounds.of(c), KeySpace("s")
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+    c, bounds, keys, z = _row_on_loopback(3)
 
     def motion(m: str, step: int) -> bytes:
-        q = c.module(m).q0()
-        return encode(Motion(swarm="s", module=m, step=step, sim_time=step * 0.05,
-                             q=[float(x) for x in q], rear=[0.1, 0.0]))
+        return _motion_at_start(c, m, step)
 
     drops: list[str] = []
     with open_session(z, hub=True) as hub, open_session(z) as client:
@@ -569,24 +581,14 @@ def test_a_follower_drops_a_motion_its_leader_cannot_make_and_takes_the_honest_o
     waits for — the leader's P half a metre from its last state the Ticks brought, or its
     joint turned 0.3 rad in a step — are dropped as implausible, and the honest motion sent
     after them is the one the follower takes."""
-    import socket
     import time
 
-    from artpark_protocol.config import ZenohSettings
-    from artpark_protocol.keys import KeySpace
     from artpark_protocol.messages import Motion, encode, kind_of
     from artpark_protocol.runtime import Doorbell, StopFlag
     from artpark_protocol.transport import open_session
     from modules.chain_link import ChainFollower
 
-    c = SwarmConfig.model_validate({
-        "swarm": "s", "controller": {"name": "docking"},
-        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}]})
-    bounds, keys = checks.Bounds.of(c), KeySpace("s")
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+    c, bounds, keys, z = _row_on_loopback(2)
     cache = StateCache(c.module_ids, me="m2")
     q = [0.5, 0.2, 0.1, 0.0]  # where m1 stood at step 39, as the Tick said
     cache.take([ModuleState(swarm="s", module="m1", step=39, sim_time=39 * 0.05, q=q,
@@ -627,32 +629,19 @@ def test_a_flood_of_motions_cannot_freeze_a_module():
     still reaches the module's clock subscriber, and the leader's honest motion after the flood
     is taken. (With every module's motion in a FIFO channel, the full channel blocked zenoh's
     thread, and the Tick never came.)"""
-    import socket
     import time
 
     import zenoh
 
-    from artpark_protocol.config import ZenohSettings
-    from artpark_protocol.keys import KeySpace
-    from artpark_protocol.messages import Motion, Tick, encode
+    from artpark_protocol.messages import Tick, encode
     from artpark_protocol.runtime import Doorbell, StopFlag
     from artpark_protocol.transport import open_session
     from modules.chain_link import FIFO, ChainFollower
 
-    c = SwarmConfig.model_validate({
-        "swarm": "s", "controller": {"name": "docking"},
-        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0},
-                    {"id": "m3", "x": -2, "y": 0}]})
-    bounds, keys = checks.Bounds.of(c), KeySpace("s")
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+    c, bounds, keys, z = _row_on_loopback(3)
 
     def motion(m: str, step: int) -> bytes:
-        q = c.module(m).q0()
-        return encode(Motion(swarm="s", module=m, step=step, sim_time=step * 0.05,
-                             q=[float(x) for x in q], rear=[0.1, 0.0]))
+        return _motion_at_start(c, m, step)
 
     tick = encode(Tick(swarm="s", module="coordinator", step=1, sim_time=0.05))
     with (open_session(z, hub=True), open_session(z) as module,
@@ -688,26 +677,16 @@ def test_a_flood_of_motions_cannot_freeze_a_module():
 def test_a_leaders_motion_sent_before_its_follower_follows_is_kept():
     """Real zenoh on loopback. A leader's first motion of a drive may come before its follower
     has taken the Tick that makes it follow: it is kept until then (not let go on arrival)."""
-    import socket
     import time
 
     import zenoh
 
-    from artpark_protocol.config import ZenohSettings
-    from artpark_protocol.keys import KeySpace
     from artpark_protocol.messages import Motion, Tick, encode
     from artpark_protocol.runtime import Doorbell, StopFlag
     from artpark_protocol.transport import open_session
     from modules.chain_link import ChainFollower
 
-    c = SwarmConfig.model_validate({
-        "swarm": "s", "controller": {"name": "docking"},
-        "modules": [{"id": "m1", "x": 0, "y": 0}, {"id": "m2", "x": -1, "y": 0}]})
-    bounds, keys = checks.Bounds.of(c), KeySpace("s")
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])
+    c, bounds, keys, z = _row_on_loopback(2)
     q = [float(x) for x in c.module("m1").q0()]
     tick = encode(Tick(swarm="s", module="coordinator", step=1, sim_time=0.05))
     with (open_session(z, hub=True), open_session(z) as module, open_session(z) as leader):
