@@ -8,13 +8,14 @@ models with absurd numbers, unknown ids, far-off steps or the live step, markup 
 key of the swarm that carries a payload; it also tries to connect without credentials (and
 again once a killed hub's successor has resumed). The attack begins once the swarm steps, or at
 a given step (``at_step``: a chain's drive, say, whose followers listen to their leaders'
-motion). With ``kill_coordinator_mid`` the coordinator (the
-hub) is SIGKILLed halfway through the middle role's flood, which goes on until the restarted
-coordinator has ticked :data:`RESUMED_STEPS` steps: the sessions reconnect by themselves, as the
-modules' do, so the flood meets the new coordinator from its first moment — while it asks the
-modules for their status, resumes the run and steps on. An observer session records what got
+motion). With ``kill`` one process is SIGKILLed halfway through the middle role's flood, which
+goes on until ``up`` has restarted it and the run has stepped on (:class:`_Kill`): the
+coordinator — the hub; the sessions reconnect by themselves, as the modules' do, so the flood
+meets the new coordinator from its first moment, while it asks the modules for their status and
+resumes the run — the recorder (it resumes its recording) or a module (it asks for its last
+state). An observer session records what got
 through where the role may not publish (a leak). The result is compared with an undisturbed run
-of the same config and seed (:func:`clean_run`): same chain, same docks.
+of the same config and seed (:func:`clean_run`): same chain, same docks (:func:`comparable`).
 """
 
 from __future__ import annotations
@@ -60,13 +61,14 @@ from artpark_protocol.messages import (
     encode,
 )
 from artpark_protocol.transport import open_session
-from artpark_swarm.chaos import count_restarts, instances, of_run
+from artpark_swarm.chaos import STOP_GRACE, count_restarts, instances, of_run
+from artpark_swarm.supervisor import stop_up
 
 UNAUTHENTICATED = "unauthenticated"
 RESTARTED_HUB_UNAUTHENTICATED = "unauthenticated, restarted hub"
 RESUMED_STEPS = 20
-"""With a coordinator killed mid-flood: the flood goes on until the new one ticked this many
-steps beyond the step of the kill."""
+"""With a process killed mid-flood: the flood goes on until the run stepped this far beyond the
+step at which its replacement was started (:class:`_Kill`)."""
 
 
 @dataclass
@@ -185,11 +187,19 @@ def clean_run(config_path: Path, out: Path, timeout: float = 300.0) -> dict[str,
     return json.loads(r.stdout)
 
 
-def comparable(summary: dict[str, Any]) -> dict[str, Any]:
-    """What must not change under attack: chain, docks, faults, steps."""
-    return {"assembled": summary.get("assembled"), "chain": summary.get("chain"),
-            "steps": summary.get("steps"), "docks": summary.get("docks"),
-            "faults": summary.get("faults")}
+def comparable(summary: dict[str, Any], killed: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What must not change under attack: chain, docks, faults, steps. With a process
+    ``killed`` (a report's ``killed``) its own ``left`` fault is not counted, and for a module
+    neither are docks and steps: a restarted module takes up its body's last state, not its
+    estimator's memory, so it docks later (the chain must still be the same)."""
+    faults = summary.get("faults")
+    if killed is not None and faults is not None:
+        faults = [f for f in faults if (f.get("module"), f.get("kind")) != (killed["name"], "left")]
+    out = {"assembled": summary.get("assembled"), "chain": summary.get("chain"),
+           "steps": summary.get("steps"), "docks": summary.get("docks"), "faults": faults}
+    if killed is not None and killed["kind"] == "module":
+        del out["steps"], out["docks"]
+    return out
 
 
 def _wait(cond: Any, timeout: float, what: str) -> None:
@@ -216,13 +226,68 @@ def _unauthenticated(config: SwarmConfig, name: str) -> RoleReport:
         return RoleReport(name, connected=False)
 
 
-def kill_coordinator(out: Path) -> int:
-    """SIGKILL the run's live coordinator (checked to be this run's process); its pid."""
-    for p in reversed(instances(json.loads((out / "run.json").read_text()))):
-        if p["role"] == COORDINATOR and p["end"] is None and of_run(p["pid"], out):
-            os.kill(p["pid"], signal.SIGKILL)
-            return p["pid"]
-    raise RuntimeError("no live coordinator to kill")
+KILLABLE: tuple[str, ...] = (COORDINATOR, RECORDER, "module")
+"""What :func:`fuzz_run` may kill mid-flood (``module``: the middle one of the config)."""
+
+
+class _Kill:
+    """One process of the run SIGKILLed mid-flood, and its way back. ``up`` restarts it; it is
+    back once a later instance of it is in ``run.json`` and the clock has gone
+    :data:`RESUMED_STEPS` steps beyond the step then — and, for the recorder, beyond the step
+    of the kill plus ``supervision.recorder_lag`` (the clock runs on that far without it)."""
+
+    def __init__(self, kind: str, config: SwarmConfig, out: Path, timeout: float) -> None:
+        if kind not in KILLABLE:
+            raise ValueError(f"kill: {kind!r} is none of {', '.join(KILLABLE)}")
+        self.kind, self.out, self.timeout = kind, out, timeout
+        ids = config.module_ids
+        self.name = ids[len(ids) // 2] if kind == "module" else kind
+        self.lag = config.supervision.recorder_lag if kind == RECORDER else 0
+        self.pid: int | None = None
+        self.step = 0
+        self.back_after: float | None = None
+        self._t = 0.0
+        self._instances = 0
+        self._replaced_at: int | None = None
+
+    def _mine(self) -> list[dict[str, Any]]:
+        run = json.loads((self.out / "run.json").read_text())
+        return [p for p in instances(run) if p["name"] == self.name]
+
+    def fire(self, step: int) -> None:
+        """SIGKILL the live instance (checked to be this run's process) at clock step ``step``."""
+        mine = self._mine()
+        live = [p for p in mine if p["end"] is None and of_run(p["pid"], self.out)]
+        if not live:
+            raise RuntimeError(f"no live {self.name} to kill")
+        os.kill(live[-1]["pid"], signal.SIGKILL)
+        self.pid, self.step, self._t = live[-1]["pid"], step, time.monotonic()
+        self._instances = len(mine)
+
+    @property
+    def pending(self) -> bool:
+        """Killed and not back yet."""
+        return self.pid is not None and self.back_after is None
+
+    def poll(self, step: int) -> None:
+        """Note whether it is back, at clock step ``step``; RuntimeError beyond the timeout."""
+        if not self.pending:
+            return
+        if self._replaced_at is None:
+            if len(self._mine()) > self._instances:
+                self._replaced_at = step
+        elif step > max(self._replaced_at, self.step + self.lag) + RESUMED_STEPS:
+            self.back_after = round(time.monotonic() - self._t, 2)
+            return
+        if time.monotonic() - self._t > self.timeout:
+            raise RuntimeError(f"the killed {self.name} was not back within {self.timeout:g} s")
+
+    def record(self) -> dict[str, Any] | None:
+        """The report's ``killed`` (None: nothing killed)."""
+        if self.pid is None:
+            return None
+        return {"kind": self.kind, "name": self.name, "pid": self.pid, "step": self.step,
+                "back_after": self.back_after}
 
 
 def _roles(config: SwarmConfig) -> Iterator[str]:
@@ -253,13 +318,13 @@ class _Clock:
 def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: int,
              n_hostile: int, seed: int, realtime: float = 1.0, timeout: float = 300.0,
              at_step: int = 0, live: bool = False,
-             kill_coordinator_mid: bool = False) -> dict[str, Any]:
+             kill: str | None = None) -> dict[str, Any]:
     """Run the swarm under attack; the report (see the module doc). The attack starts once the
     clock has passed ``at_step``; ``live``: hostile messages may also carry the live step (and
     the next) — from a module's credentials on its own keys that is a faulty module, which may
-    change the result but must crash nothing. ``kill_coordinator_mid``: the coordinator is
-    killed halfway through the middle role's flood (the report's ``killed``: its pid, the step
-    then and the wall seconds until the new one ticked; ``restarts``: the run's restarts)."""
+    change the result but must crash nothing. ``kill`` (one of :data:`KILLABLE`): that process
+    is killed halfway through the middle role's flood (the report's ``killed``: its name, pid,
+    the step then and the wall seconds until it was back; ``restarts``: the run's restarts)."""
     import zenoh
 
     rng = np.random.default_rng(seed)
@@ -267,10 +332,10 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
     targets = target_keys(keys, config.module_ids)
     valid = _valid_samples(config)
     up = subprocess.Popen(up_command(config_path, out, "--realtime", str(realtime)),
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          start_new_session=True)  # (its group: killed whole, should it hang)
     reports: list[RoleReport] = []
-    killed: dict[str, Any] | None = None
-    t_kill = 0.0
+    killing = _Kill(kill, config, out, timeout) if kill is not None else None
     wall0 = time.monotonic()
     try:
         log = out / "logs" / "coordinator.log"
@@ -285,24 +350,17 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
         with _session(config, secrets / f"{LAUNCHER}.cred") as observer:
             seen = observer.declare_subscriber(keys.all, zenoh.handlers.FifoChannel(1 << 20))
             roles = list(_roles(config))
-            kill_in = roles[len(roles) // 2] if kill_coordinator_mid else None
+            kill_in = roles[len(roles) // 2] if killing is not None else None
             n = n_garbage + n_hostile
             for role in roles:
                 rep = RoleReport(role, connected=True)
                 sent: set[bytes] = set()
                 with _session(config, secrets / f"{role}.cred") as s:
                     i = 0
-                    while i < n or (killed is not None and killed["resumed_after"] is None):
-                        if role == kill_in and i == n // 2:
-                            killed = {"pid": kill_coordinator(out), "step": clock.step,
-                                      "resumed_after": None}
-                            t_kill = time.monotonic()
-                        if (killed is not None and killed["resumed_after"] is None
-                                and clock.step > killed["step"] + RESUMED_STEPS):
-                            killed["resumed_after"] = round(time.monotonic() - t_kill, 2)
-                        elif (killed is not None and killed["resumed_after"] is None
-                              and time.monotonic() - t_kill > timeout):
-                            raise RuntimeError("the killed coordinator's run did not resume")
+                    while i < n or (killing is not None and killing.pending
+                                    and up.poll() is None):  # (no longer once the run ended)
+                        if killing is not None and role == kill_in and i == n // 2:
+                            killing.fire(clock.step)
                         key = targets[int(rng.integers(0, len(targets)))]
                         allowed = may_publish(role, key, keys)
                         # (the live step only where the access control lets the role through:
@@ -317,6 +375,8 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
                         rep.sent += 1
                         if i % 200 == 199:
                             time.sleep(0.01)  # a flood, not a denial of service
+                            if killing is not None:
+                                killing.poll(clock.step)
                         i += 1
                 time.sleep(0.5)  # let the last ones arrive before judging
                 while (sample := seen.try_recv()) is not None:
@@ -325,19 +385,17 @@ def fuzz_run(config: SwarmConfig, config_path: Path, out: Path, *, n_garbage: in
                         rep.leaked += 1
                         rep.leaks.append(key)
                 reports.append(rep)
-        if killed is not None:  # the restarted hub must shut strangers out as the first did
+        if kill == COORDINATOR:  # the restarted hub must shut strangers out as the first did
             reports.append(_unauthenticated(config, RESTARTED_HUB_UNAUTHENTICATED))
         clock.close()
         stdout, stderr = up.communicate(timeout=timeout)
     finally:
-        if up.poll() is None:
-            up.kill()
-            up.wait()
+        stop_up(up, STOP_GRACE)  # (SIGTERM: up stops its swarm; else its whole group killed)
     summary = json.loads(stdout) if stdout.strip() else {}
     return {"summary": summary, "exit_code": up.returncode, "stderr": stderr[-500:],
             "roles": reports, "processes": process_report(out, may_fail=live),
-            "killed": killed, "restarts": count_restarts(instances(json.loads(
-                (out / "run.json").read_text()))),
+            "killed": killing.record() if killing is not None else None,
+            "restarts": count_restarts(instances(json.loads((out / "run.json").read_text()))),
             "wall_time": time.monotonic() - wall0}
 
 

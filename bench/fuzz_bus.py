@@ -1,7 +1,8 @@
 """Fuzz bench: garbage and well-formed hostile messages on a live swarm, from every role.
 
     python bench/fuzz_bus.py [--config configs/3mod.yaml] [--garbage 10000] [--hostile 1000]
-                             [--seed 7] [--at-step N] [--live] [--kill-coordinator] [--json]
+                             [--seed 7] [--at-step N] [--live]
+                             [--kill coordinator|recorder|module] [--json]
 
 From a session with the credentials of each role in turn (every module, the recorder, the
 launcher) it sends ``--garbage`` garbage and ``--hostile`` well-formed hostile messages to the
@@ -12,10 +13,14 @@ and seed. ``--at-step N`` starts the attack once the clock has passed step N (fo
 ``configs/drive.yaml``, say, in the chain's drive, when followers take their leaders' motion).
 ``--live``: hostile messages may carry the live step too — from a module's credentials on its own
 keys that is a faulty module, so the result may change; nothing may crash, and the bench then
-passes on no crash and nothing left running. ``--kill-coordinator``: the coordinator (the hub)
-is SIGKILLed before the middle role's flood; ``up`` restarts it, and the roles after it flood the
-bus while the new coordinator gathers the modules' status and resumes the run (the result must
-still equal the undisturbed run's). Loopback only; every process it starts is stopped.
+passes on no crash and nothing left running. ``--kill KIND``: that process (the coordinator —
+the hub —, the recorder, or the config's middle module) is SIGKILLed halfway through the middle
+role's flood, which goes on until ``up`` has restarted it and the run has stepped on (the
+coordinator gathers the modules' status and resumes the run, the recorder its recording, the
+module asks for its last state); the result must still be the undisturbed run's but for the
+killed process's own fault record — and, for a module, its docks and the steps (it restarts
+without its estimator's memory): the same chain. Loopback only; every process it starts is
+stopped.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from artpark_protocol.config import load_config  # noqa: E402
 from artpark_swarm.fuzz import (  # noqa: E402
+    KILLABLE,
     RESUMED_STEPS,
     clean_run,
     comparable,
@@ -48,8 +54,8 @@ def main() -> int:
     ap.add_argument("--at-step", type=int, default=0, help="attack once the clock passed it")
     ap.add_argument("--live", action="store_true",
                     help="hostile messages at the live step too (a faulty member)")
-    ap.add_argument("--kill-coordinator", action="store_true",
-                    help="kill the coordinator mid-attack (up restarts it)")
+    ap.add_argument("--kill", choices=KILLABLE, default=None,
+                    help="kill this process mid-attack (up restarts it)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     config = load_config(args.config)
@@ -58,8 +64,9 @@ def main() -> int:
         clean = clean_run(args.config, t / "clean")
         rep = fuzz_run(config, args.config, t / "fuzz", n_garbage=args.garbage,
                        n_hostile=args.hostile, seed=args.seed, at_step=args.at_step,
-                       live=args.live, kill_coordinator_mid=args.kill_coordinator)
-        same = comparable(rep["summary"]) == comparable(clean)
+                       live=args.live, kill=args.kill)
+        same = (comparable(rep["summary"], rep["killed"])
+                == comparable(clean, rep["killed"]))
         alive = left_running(t / "fuzz")
     out = {
         "config": str(args.config), "garbage_per_role": args.garbage,
@@ -93,17 +100,21 @@ def main() -> int:
               f"{r['leaked']} |")
     if rep["killed"]:
         k = rep["killed"]
-        print(f"\ncoordinator (pid {k['pid']}) killed at step {k['step']} mid-flood; the new one "
-              f"{RESUMED_STEPS} steps on after {k['resumed_after']} s; restarts in the run: "
-              f"{rep['restarts']}")
+        back = (f"back, the run {RESUMED_STEPS} steps on, after {k['back_after']} s"
+                if k["back_after"] is not None else "NOT back before the run ended")
+        print(f"\n{k['name']} (pid {k['pid']}) killed at step {k['step']} mid-flood; {back}; "
+              f"restarts in the run: {rep['restarts']}")
     for ph in out["phases"]:
         gap = (f", couplers at most {1e3 * ph['max_gap']:.3f} mm apart"
                if ph.get("max_gap") is not None else "")
         print(f"phase {ph['kind']}: {'ok' if ph['ok'] else 'FAILED'}{gap}")
-    print(f"\ncrashes: {out['crashes']}; result equals the undisturbed run: "
+    but = ("" if rep["killed"] is None else " (but for the kill's fault record" + (
+        ", the module's docks and steps)" if rep["killed"]["kind"] == "module" else ")"))
+    print(f"\ncrashes: {out['crashes']}; result equals the undisturbed run{but}: "
           f"{'yes' if same else 'NO'}; exit code {rep['exit_code']}; "
           f"left running: {alive or 'none'}")
-    return 0 if ((same or args.live) and out["crashes"] == 0 and not alive) else 1
+    back = rep["killed"] is None or rep["killed"]["back_after"] is not None
+    return 0 if ((same or args.live) and back and out["crashes"] == 0 and not alive) else 1
 
 
 if __name__ == "__main__":

@@ -3,12 +3,14 @@ nothing, leak nothing past the access control, and change nothing in the result.
 
 from __future__ import annotations
 
+import pytest
 import yaml
 from test_drive import chain_config
 from test_swarm import write_config
 
 from artpark_protocol.config import load_config
 from artpark_swarm.fuzz import (
+    KILLABLE,
     RESTARTED_HUB_UNAUTHENTICATED,
     UNAUTHENTICATED,
     clean_run,
@@ -36,27 +38,40 @@ def test_every_role_fuzzes_and_nothing_changes(tmp_path):
     assert not left_running(tmp_path / "fuzz")
 
 
-def test_a_coordinator_killed_mid_flood_resumes_the_run_unchanged(tmp_path):
-    """The coordinator (the hub) is killed halfway through a module's flood, which goes on while
-    ``up`` restarts it: the new coordinator gathers the modules' status and resumes the run under
-    the flood, the later roles flood it too. It is restarted once and resumes, nothing crashes,
-    nothing leaks, and the chain, docks and steps are the undisturbed run's."""
-    cfg = write_config(tmp_path)
-    config = load_config(cfg)
-    clean = clean_run(cfg, tmp_path / "clean")
-    rep = fuzz_run(config, cfg, tmp_path / "fuzz", n_garbage=300, n_hostile=100, seed=11,
-                   kill_coordinator_mid=True)
+@pytest.fixture(scope="module")
+def small_swarm(tmp_path_factory):
+    """A 3-module config and its undisturbed summary."""
+    tmp = tmp_path_factory.mktemp("small")
+    cfg = write_config(tmp)
+    return cfg, clean_run(cfg, tmp / "clean")
+
+
+@pytest.mark.parametrize("kind", KILLABLE)
+def test_a_process_killed_mid_flood_comes_back_and_the_run_goes_on(kind, small_swarm, tmp_path):
+    """The coordinator (the hub), the recorder or a module is killed halfway through a module's
+    flood, which goes on while ``up`` restarts it and the run steps on; the later roles flood
+    too. It is restarted once and back, nothing crashes, nothing leaks, and the result is the
+    undisturbed run's but for the kill's own fault record (a module: the same chain; it docks
+    later, without its estimator's memory). Killing the recorder froze every module before:
+    while the clock held for it, the flood of the module's motions filled the other modules'
+    motion channels, and zenoh's thread, blocked on them, delivered no Tick again."""
+    cfg, clean = small_swarm
+    rep = fuzz_run(load_config(cfg), cfg, tmp_path / "fuzz", n_garbage=300, n_hostile=100,
+                   seed=11, kill=kind)
     assert rep["exit_code"] == 0, rep["stderr"]
     assert rep["restarts"] == 1
-    assert rep["killed"] is not None and rep["killed"]["resumed_after"] is not None
+    killed = rep["killed"]
+    assert killed is not None and killed["back_after"] is not None
     roles = {r.role: r for r in rep["roles"]}
-    assert not roles[UNAUTHENTICATED].connected
-    assert not roles[RESTARTED_HUB_UNAUTHENTICATED].connected
-    assert roles["m3"].sent > 400  # (the killed coordinator's role flooded until it resumed)
+    assert roles["m3"].sent > 400  # (the role flooded on until the killed process was back)
     for name, r in roles.items():
-        assert r.leaked == 0, (name, r.leaks[:5])
+        assert not r.connected if name.startswith(UNAUTHENTICATED) else r.leaked == 0, name
+    assert (RESTARTED_HUB_UNAUTHENTICATED in roles) == (kind == "coordinator")
     assert not {n: p for n, p in rep["processes"].items() if p["crashed"]}
-    assert comparable(rep["summary"]) == comparable(clean)
+    assert comparable(rep["summary"], killed) == comparable(clean, killed)
+    left = {"module": killed["name"], "sim_time": None, "kind": "left"}
+    faults = [dict(f, sim_time=None) for f in rep["summary"]["faults"]]
+    assert (left in faults) == (kind != "coordinator")  # (a resumed hub counts no fault)
     assert not left_running(tmp_path / "fuzz")
 
 
