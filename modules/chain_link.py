@@ -52,9 +52,9 @@ class ChainFollower:
         self.leader: str | None = None
         self._key: str | None = None
         """the leader's motion key (None: no leader)"""
-        self._queues: dict[str, deque[bytes]] = {
+        self._queues: dict[str, deque[Any]] = {
             keys.motion(m): deque(maxlen=FIFO) for m in sorted(bounds.modules)}
-        """per motion key of the run's modules, its payloads (others' keys are let go)"""
+        """per motion key of the run's modules, its samples (others' keys are let go)"""
         self._sub = session.declare_subscriber(keys.motions, self._take)
         self._got: dict[int, Motion] = {}
 
@@ -64,7 +64,7 @@ class ChainFollower:
         key = str(sample.key_expr)
         queue = self._queues.get(key)
         if queue is not None:
-            queue.append(sample.payload.to_bytes())
+            queue.append(sample)  # (its payload copied only when taken)
             if key == self._key:  # (never, without a leader: the key is None)
                 self.bell.ring()
 
@@ -99,9 +99,9 @@ class ChainFollower:
         key = self._key
         queue = self._queues.get(key) if key is not None else None
         while queue:
-            payload = queue.popleft()
+            sample = queue.popleft()
             try:
-                msg = checked(key, payload, self.bounds)
+                msg = checked(key, sample.payload.to_bytes(), self.bounds)
                 if not isinstance(msg, Motion) or msg.module != self.leader:
                     continue
                 prev = self.cache.newest.get(msg.module)
