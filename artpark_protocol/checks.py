@@ -438,7 +438,13 @@ def check_motion(prev: ModuleState | None, new: ModuleState | Motion, b: Bounds)
     """:data:`IMPLAUSIBLE` unless module ``new.module`` can get from ``prev`` (its last accepted
     state; None: its start at step 0) to ``new`` (a state, or a motion's q): P at most its top
     speed × the time between, φ at most its top joint rate × that time. :data:`STALE` for a
-    ``new`` not after ``prev``."""
+    ``new`` not after ``prev``.
+
+    A leader's motion, which moves its follower, is checked so for its q only: its rear axle's
+    motion is the leader's command before its plant clips it, which honest chains do take
+    beyond what the limits allow (a towed module asks of its joint what the pin demands; 32
+    modules: a rear heading rate of 3.6 rad/s against 3.4 that v_max, ω_max, φ_max give), and
+    whatever it asks of the follower, the follower's own plant clips to the follower's limits."""
     m = new.module
     if prev is None:
         p0, phi0, step0 = b.start[m], None, 0
@@ -456,14 +462,3 @@ def check_motion(prev: ModuleState | None, new: ModuleState | Motion, b: Bounds)
     if phi0 is not None and rate is not None and abs(new.q[3] - phi0) > _slack(rate * dt):
         raise Rejected(IMPLAUSIBLE, f"{_who(new)}: body angle moved {new.q[3] - phi0:.6g} rad "
                                     f"in {dt:.6g} s")
-
-
-def check_towing(prev: ModuleState | None, motion: Motion, b: Bounds) -> None:
-    """:data:`IMPLAUSIBLE` unless a leader's ``motion``, which moves its follower, starts where
-    the leader can be: its q as its state of that step must be (:func:`check_motion` from
-    ``prev``, its last accepted state). Its rear axle's motion is not bounded: it is the
-    leader's command before its plant clips it, which honest chains do take beyond what the
-    limits allow (a towed module asks of its joint what the pin demands; 32 modules: a rear
-    heading rate of 3.6 rad/s against 3.4 that v_max, ω_max, φ_max give), and whatever it asks
-    of the follower, the follower's own plant clips to the follower's limits."""
-    check_motion(prev, motion, b)

@@ -7,7 +7,7 @@ of the *same* step to move with it — so it waits for it: the head moves first,
 follower, and so on down the chain, one message per link and step (vehicle to vehicle).
 
 A leader's motion moves its follower's truth, so it is checked as the leader's states are
-(:func:`~artpark_protocol.checks.check_towing`): its q within reach of the leader's last state
+(:func:`~artpark_protocol.checks.check_motion`): its q within reach of the leader's last state
 the Ticks brought (:class:`~modules.leader_state.StateCache`). One that is not — a faulty
 leader's, or a forgery with the leader's credentials — is dropped and the follower keeps
 waiting for one that is. Its rear axle's numbers are a command, which the follower's plant
@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from artpark_protocol.checks import Bounds, check_towing, checked
+from artpark_protocol.checks import Bounds, check_motion, checked
 from artpark_protocol.keys import KeySpace
 from artpark_protocol.messages import Motion
 from artpark_protocol.runtime import Backoff, Doorbell, StopFlag
@@ -107,7 +107,7 @@ class ChainFollower:
                 prev = self.cache.newest.get(msg.module)
                 if prev is not None and msg.step <= prev.step:
                     continue  # of a step gone by: no longer waited for
-                check_towing(prev, msg, self.bounds)
+                check_motion(prev, msg, self.bounds)
             except ValueError as exc:
                 dropped(key, exc)
                 continue

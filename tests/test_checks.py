@@ -433,7 +433,7 @@ def test_thousands_of_random_messages_are_rejected_or_sensible_never_a_crash():
 
 
 def test_a_leaders_motion_starts_where_the_leader_can_be():
-    """check_towing: a leader's motion (it moves its follower) has its q within reach of the
+    """check_motion on a leader's motion (it moves its follower) has its q within reach of the
     leader's last state, as a state must; its rear axle's motion is not bounded (a command
     that the plants clip)."""
     prev = state("m1", step=39, q=[0.5, 0.2, 0.1, 0.0], phase="docked", leader=None,
@@ -442,13 +442,13 @@ def test_a_leaders_motion_starts_where_the_leader_can_be():
     def motion(rear: list[float], q: list[float] | None = None, step: int = 40) -> Motion:
         return Motion(**h("m1", step), q=q or [0.5, 0.2, 0.1, 0.0], rear=rear)
 
-    assert kind(C.check_towing, prev, motion([0.3, -0.4]), B) is None
-    assert kind(C.check_towing, prev, motion([0.25, 3.6]), B) is None  # (seen in 32 modules)
-    assert kind(C.check_towing, prev, motion([0.1, 0.0], q=[0.51, 0.2, 0.1, 0.0]), B) is None
-    assert kind(C.check_towing, prev, motion([0.1, 0.0], q=[0.52, 0.2, 0.1, 0.0]),
+    assert kind(C.check_motion, prev, motion([0.3, -0.4]), B) is None
+    assert kind(C.check_motion, prev, motion([0.25, 3.6]), B) is None  # (seen in 32 modules)
+    assert kind(C.check_motion, prev, motion([0.1, 0.0], q=[0.51, 0.2, 0.1, 0.0]), B) is None
+    assert kind(C.check_motion, prev, motion([0.1, 0.0], q=[0.52, 0.2, 0.1, 0.0]),
                 B) == C.IMPLAUSIBLE  # P 2 cm from its last state in one step (at most 1.5)
-    assert kind(C.check_towing, prev, motion([0.1, 0.0], q=[0.5, 0.2, 0.1, 0.06]),
+    assert kind(C.check_motion, prev, motion([0.1, 0.0], q=[0.5, 0.2, 0.1, 0.06]),
                 B) == C.IMPLAUSIBLE  # the joint 0.06 rad in one step (at most 0.05)
-    assert kind(C.check_towing, prev, motion([0.1, 0.0], step=39), B) == C.STALE
-    assert kind(C.check_towing, None, motion([0.1, 0.0], q=[0.0, 0.0, 0.1, 0.0], step=1),
+    assert kind(C.check_motion, prev, motion([0.1, 0.0], step=39), B) == C.STALE
+    assert kind(C.check_motion, None, motion([0.1, 0.0], q=[0.0, 0.0, 0.1, 0.0], step=1),
                 B) is None  # nothing heard of it yet: from its start
