@@ -456,9 +456,10 @@ class _ChunkLayout:
     in the coefficients). The gate rows f_AB, f_BC, which depend on one phasor only, are
     multiplied by the other phasor's n = 1 + t², so that they too carry the factor N. Written
     out, all of them and N itself are linear in the nine monomials of :data:`_FEATURES`, so one
-    (7, 9) matrix product gives them all (:attr:`coef`, rows in :data:`_ROWS`; derived in the
-    basis of those products, :data:`_PRODUCTS`). The common factor N cancels from the position
-    and from Σ (:func:`_resect_chunk`); |w| alone is divided by it.
+    (8, 9) matrix product gives them all (:attr:`coef`, rows in :data:`_ROWS`; derived in the
+    basis of those products, :data:`_PRODUCTS`; its eighth row is zeros: OpenBLAS multiplies
+    eight rows by 8192 columns in 4–6 ns a column here, seven in 10–12). The common factor N
+    cancels from the position and from Σ (:func:`_resect_chunk`); |w| alone is divided by it.
     """
 
     __slots__ = ("coef", "sigma0", "limits", "origin")
@@ -466,7 +467,7 @@ class _ChunkLayout:
     def __init__(
         self, coef: np.ndarray, sigma0: float, limits: np.ndarray, origin: np.ndarray
     ) -> None:
-        self.coef = coef  # (7, 9): _FEATURES → the rows of _ROWS
+        self.coef = coef  # (8, 9): _FEATURES → the rows of _ROWS, and a row of zeros
         self.sigma0 = sigma0  # Σ/L² at P = B (see _ROWS)
         self.limits = limits  # (3, 1): lower limits of |w|², X_AB, X_BC (see _resect_chunk)
         self.origin = origin  # (2, 1): beacon B
@@ -500,7 +501,7 @@ class _ChunkLayout:
         f_bc = np.array([2 * kim, 4 * bc, 0, 0, -kim, 0, -2 * bc, 0])
         # rows with μ = −λ: B − P = μ conj w, Σ/L² = sigma0 + μ·row, X = μ·row
         rows = np.array([wr, -wi, -g, -m / l2, -f_ab, -f_bc], dtype=float) @ _PRODUCTS
-        coef = np.vstack([rows, _N_ROW])
+        coef = np.vstack([rows, _N_ROW, np.zeros(len(_FEATURES))])
         sigma0 = (d_bc * d_ab + d_ab * d_bc) / l2  # c/L² = (|BC|²|PA|² + |AB|²|PC|²)/L² at B
         near = (BEACON_MARGIN**2) * l2
         limits = np.array([[l2 / GAIN_MAX**2], [near], [near]])
@@ -534,7 +535,7 @@ _HALF_DIFF = np.array([[-0.5, 0.5, 0.0], [0.0, -0.5, 0.5]])
 
 
 class _ChunkWork:
-    """Work rows of :func:`_resect_chunk` for up to c poses: one (18, c) block, views by name.
+    """Work rows of :func:`_resect_chunk` for up to c poses: one (19, c) block, views by name.
 
     Rows are reused once their first content is dead: the half angles are not needed after the
     tangents, nor the features after the matrix product, so their rows then hold B − P, the
@@ -546,11 +547,11 @@ class _ChunkWork:
     def __init__(
         self, c: int, block: np.ndarray | None = None, ok: np.ndarray | None = None
     ) -> None:
-        self.block = blk = np.empty((18, c)) if block is None else block
+        self.block = blk = np.empty((19, c)) if block is None else block
         self.half = blk[0:2]  # δ/2
         self.feat = blk[2:11]  # the 9 features (_FEATURES)
         blk[2] = 1.0
-        self.lin = blk[11:18]  # coef @ feat, rows of _ROWS
+        self.lin = blk[11:19]  # coef @ feat, rows of _ROWS (and the padding's zeros)
         self.tmp = blk[0:2]  # (after the tangents) |w| parts, then B − P
         self.gate = blk[3:6]  # (after the product) |w|², X_AB, X_BC
         self.mu = blk[6]  # μ = −g/|w|² (of the scaled rows: μ/N)
