@@ -20,6 +20,9 @@ key                                     topic                       sender
 ``module/<id>/status``                  :data:`STATUS`              module <id> (queryable:
                                                                     its state for a resuming
                                                                     coordinator)
+``module/<id>/history``                 :data:`HISTORY`             module <id> (queryable:
+                                                                    its last motions, for its
+                                                                    restarted follower)
 ``recorder/progress``                   :data:`PROGRESS`            recorder (how far it has
                                                                     recorded: the coordinator
                                                                     holds the clock for it)
@@ -44,11 +47,12 @@ ASSIGN = "assign"
 CHAIN = "chain"
 RESUME = "resume"
 STATUS = "status"
+HISTORY = "history"
 PROGRESS = "progress"
 ALIVE = "alive"
 
 _MODULE_TOPICS = {"state": STATE, "telemetry": TELEMETRY, "event": MODULE_EVENT,
-                  "status": STATUS, "motion": MOTION}
+                  "status": STATUS, "motion": MOTION, "history": HISTORY}
 
 
 def _is_module(chunk: str) -> bool:
@@ -80,7 +84,7 @@ class Key:
         recorder for its progress, the coordinator for everything else."""
         if self.topic == PROGRESS:
             return RECORDER
-        if self.topic in (STATE, TELEMETRY, MOTION, MODULE_EVENT, STATUS, ALIVE):
+        if self.topic in (STATE, TELEMETRY, MOTION, MODULE_EVENT, STATUS, HISTORY, ALIVE):
             assert self.member is not None
             return self.member
         return COORDINATOR
@@ -142,6 +146,9 @@ class KeySpace:
         self.coordinator_event = f"{self.root}/coordinator/event"
         self.chain = f"{self.root}/coordinator/chain"
         self.alive_all = f"{self.root}/alive/*"
+        """Every member's liveliness token."""
+        self.histories = f"{self.root}/module/*/history"
+        """Every module's queryable of its last motions."""
         self.resume_all = f"{self.root}/coordinator/resume/*"
         """The coordinator's queryable of every module's last state."""
         self.progress = f"{self.root}/recorder/progress"
@@ -167,6 +174,9 @@ class KeySpace:
 
     def status(self, module: str) -> str:
         return f"{self.root}/module/{_module(module)}/status"
+
+    def history(self, module: str) -> str:
+        return f"{self.root}/module/{_module(module)}/history"
 
     def alive(self, member: str) -> str:
         """Liveliness token of a module, ``coordinator`` or ``recorder``."""

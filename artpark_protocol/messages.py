@@ -376,6 +376,7 @@ MODEL_OF_TOPIC: dict[str, type[Header]] = {
     keys.STATE: ModuleState,
     keys.TELEMETRY: Telemetry,
     keys.MOTION: Motion,
+    keys.HISTORY: Motion,
     keys.MODULE_EVENT: Event,
     keys.COORDINATOR_EVENT: Event,
     keys.ASSIGN: Assignment,

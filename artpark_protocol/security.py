@@ -17,9 +17,12 @@ module ``X``    ``module/X/**`` / ``alive/X``               ``clock`` (which car
                                                             ``module/*/motion`` (a
                                                             driving chain's),
                                                             ``coordinator/**``,
-                                                            ``alive/coordinator``
-                query ``coordinator/resume/X``;             queries on ``module/X/status``
-                serve ``module/X/status``
+                                                            ``alive/*`` (who is there)
+                query ``coordinator/resume/X`` and          queries on ``module/X/status``
+                ``module/*/history`` (its leader's last     and ``module/X/history``
+                motions, once restarted);
+                serve ``module/X/status`` and
+                ``module/X/history``
 ``recorder``    ``recorder/progress`` / ``alive/recorder``  the whole swarm
 ``launcher``    nothing / ``alive/launcher``                the whole swarm
 coordinator     the hub itself: ``clock``, ``coordinator/**``, ``alive/coordinator``
@@ -40,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from artpark_protocol.errors import UserError
-from artpark_protocol.ids import COORDINATOR, LAUNCHER, RECORDER, check_id
+from artpark_protocol.ids import LAUNCHER, RECORDER, check_id
 from artpark_protocol.keys import KeySpace
 
 SECRET_MODE = 0o600
@@ -109,7 +112,8 @@ would leave a member at all."""
 def acl_config(keys: KeySpace, modules: list[str]) -> dict[str, Any]:
     """zenoh's ``access_control`` section for swarm ``keys.swarm`` with these modules (the table
     of the module docstring); default deny."""
-    module_reads = [keys.clock, keys.coordinator_all, keys.alive(COORDINATOR), keys.motions]
+    module_reads = [keys.clock, keys.coordinator_all, keys.alive_all, keys.motions,
+                    keys.histories]
     rules = [
         _rule("read-all", [keys.all], READ_MESSAGES, "ingress"),
         _rule("deliver-all", [keys.all], DELIVER_MESSAGES, "egress"),
@@ -118,6 +122,8 @@ def acl_config(keys: KeySpace, modules: list[str]) -> dict[str, Any]:
         _rule("token-recorder", [keys.alive(RECORDER)], ["liveliness_token"], "ingress"),
         _rule("progress-recorder", [keys.progress], ["put"], "ingress"),
         _rule("token-launcher", [keys.alive(LAUNCHER)], ["liveliness_token"], "ingress"),
+        # a restarted follower asks its leader for the motions it missed
+        _rule("ask-history", [keys.histories], ["query"], "ingress"),
         _rule("interest", [keys.all], INTEREST_MESSAGES, "egress"),
     ]
     subjects = [{"id": "observers", "usernames": [RECORDER, LAUNCHER]},
@@ -137,10 +143,14 @@ def acl_config(keys: KeySpace, modules: list[str]) -> dict[str, Any]:
         rules.append(_rule(f"ask-{m}", [keys.resume(m)], ["query"], "ingress"))
         rules.append(_rule(f"serve-{m}", [keys.status(m)], ["declare_queryable", "reply"],
                            "ingress"))
-        rules.append(_rule(f"asked-{m}", [keys.status(m)], ["query"], "egress"))
+        rules.append(_rule(f"asked-{m}", [keys.status(m), keys.history(m)], ["query"],
+                           "egress"))
+        rules.append(_rule(f"serve-history-{m}", [keys.history(m)],
+                           ["declare_queryable", "reply"], "ingress"))
         subjects.append({"id": f"module-{m}", "usernames": [m]})
         policies.append({"rules": ["read-module", "deliver-module", f"publish-{m}", f"token-{m}",
-                                   f"ask-{m}", f"serve-{m}", f"asked-{m}"],
+                                   f"ask-{m}", f"serve-{m}", f"asked-{m}", "ask-history",
+                                   f"serve-history-{m}"],
                          "subjects": [f"module-{m}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

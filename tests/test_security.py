@@ -144,21 +144,13 @@ def test_the_acl_gives_each_module_only_its_own_keys():
                 assert rules[r]["key_exprs"] == ["artpark/s/recorder/progress"]
 
 
-def test_a_module_can_neither_answer_nor_ask_the_queries_of_another(tmp_path):
-    """The two queries of a resume, on a hub with the swarm's own credentials and access
-    control (real zenoh on loopback): m2's credentials serve m3's resume key (pretending to be
-    the coordinator) and m3's status key (pretending to be m3), and ask both. m3's resume query
-    gets the hub's answer and never m2's, the hub's status query m3's and never m2's, and m2's
-    own queries (from a session of their own: a session answers its own queries itself, without
-    the hub) get no answer at all."""
+def acl_bus(tmp_path: Path, ids: list[str]):  # noqa: ANN201
+    """Zenoh settings on a free loopback port with the swarm's credentials for ``ids`` (a
+    dictionary for the hub) and a function opening a member's session with its own."""
     import socket
-
-    import zenoh
 
     from artpark_protocol.config import ZenohSettings
 
-    ids = ["m1", "m2", "m3"]
-    keys = KeySpace("s")
     creds = {m: new_credentials(m) for m in ids}
     for m, c in creds.items():
         write_credentials(tmp_path / f"{m}.cred", c)
@@ -168,16 +160,33 @@ def test_a_module_can_neither_answer_nor_ask_the_queries_of_another(tmp_path):
         port = sock.getsockname()[1]
     z = ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"], dictionary=tmp_path / "dictionary")
 
-    def member(m: str) -> zenoh.Session:
+    def member(m: str):  # noqa: ANN202
         return open_session(z.model_copy(update={"credentials": tmp_path / f"{m}.cred"}))
 
-    def serve(session: zenoh.Session, key: str, answer: bytes) -> None:
-        session.declare_queryable(key, lambda query: query.reply(query.key_expr, answer))
+    return z, member
 
-    def answers(session: zenoh.Session, key: str) -> list[bytes]:
-        return [r.ok.payload.to_bytes() for r in session.get(key, timeout=0.5)
-                if r.ok is not None]
 
+def serve(session, key: str, answer: bytes) -> None:  # noqa: ANN001
+    session.declare_queryable(key, lambda query: query.reply(query.key_expr, answer))
+
+
+def answers(session, key: str) -> list[bytes]:  # noqa: ANN001
+    import zenoh
+
+    return [r.ok.payload.to_bytes() for r in session.get(
+        key, timeout=0.5, consolidation=zenoh.ConsolidationMode.NONE) if r.ok is not None]
+
+
+def test_a_module_can_neither_answer_nor_ask_the_queries_of_another(tmp_path):
+    """The two queries of a resume, on a hub with the swarm's own credentials and access
+    control (real zenoh on loopback): m2's credentials serve m3's resume key (pretending to be
+    the coordinator) and m3's status key (pretending to be m3), and ask both. m3's resume query
+    gets the hub's answer and never m2's, the hub's status query m3's and never m2's, and m2's
+    own queries (from a session of their own: a session answers its own queries itself, without
+    the hub) get no answer at all."""
+    ids = ["m1", "m2", "m3"]
+    keys = KeySpace("s")
+    z, member = acl_bus(tmp_path, ids)
     with open_session(z, hub=True, acl=acl_config(keys, ids)) as hub, \
             member("m2") as m2, member("m2") as m2_asks, member("m3") as m3:
         serve(hub, keys.resume_all, b"the coordinator")
@@ -195,6 +204,24 @@ def test_a_module_can_neither_answer_nor_ask_the_queries_of_another(tmp_path):
             assert answers(hub, keys.status("m3")) == [b"m3 itself"]
             assert answers(m2_asks, keys.resume("m3")) == []
             assert answers(m2_asks, keys.status("m3")) == []
+
+
+def test_a_module_serves_its_own_last_motions_to_the_others_and_no_one_serves_its(tmp_path):
+    """A restarted follower asks its leader for its last motions (``module/<id>/history``):
+    with the swarm's access control, m3 gets m2's own answer, and never the one m1 serves on
+    m2's key."""
+    ids = ["m1", "m2", "m3"]
+    keys = KeySpace("s")
+    z, member = acl_bus(tmp_path, ids)
+    with open_session(z, hub=True, acl=acl_config(keys, ids)), \
+            member("m1") as m1, member("m2") as m2, member("m3") as m3:
+        serve(m2, keys.history("m2"), b"m2's motions")
+        serve(m1, keys.history("m2"), b"m1 as m2")
+        deadline = time.monotonic() + 20.0
+        while not answers(m3, keys.history("m2")):  # until the path is open
+            assert time.monotonic() < deadline, "m2's history never answered"
+        for _ in range(3):
+            assert answers(m3, keys.history("m2")) == [b"m2's motions"]
 
 
 def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
