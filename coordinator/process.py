@@ -197,6 +197,22 @@ class Coordinator:
             f"the recorder stayed more than {sup.recorder_lag} steps behind for "
             f"{sup.rejoin_timeout:g} s; the clock no longer waits for it", "slow", 0.001)
 
+    def rides(self, m: str, builder: ChainBuilder) -> bool:
+        """Module ``m`` moves as a link of a chain: task ``drive`` (the head or a follower),
+        or ``follow`` docked (towed)."""
+        a, st = self.hub.sent.get(m), builder.last.get(m)
+        return a is not None and (a.task == "drive" or (
+            a.task == "follow" and st is not None and st.docked_to is not None))
+
+    def riders_away(self, builder: ChainBuilder) -> list[str]:
+        """The lost modules whose place is kept (restarts on) that move as links of a chain
+        (:meth:`rides`). The modules behind one wait for its motion, and its restart takes
+        again the steps its lost process missed (:func:`modules.process.catch_up`): the step
+        waits for it, so that no link of a moving chain opens."""
+        now = time.monotonic()
+        return [m for m, until in sorted(self.away.items())
+                if until > now and self.rides(m, builder)]
+
     def _hold_clock(self, k: int, t: float, builder: ChainBuilder, live: set[str],
                     waiting: Callable[[], bool], timeout: float, gave_up: str, kind: str,
                     pause: float) -> bool:
@@ -350,7 +366,12 @@ class Coordinator:
                 self.hub.drain_states(k, got, builder.last)
                 self.hub.serve_resume(k, builder.last, builder.order)
                 self.handle_membership(k, t, builder, live)
-                if live.issubset(got):
+                # a rider lost and back in this step is waited for too: its restart sends
+                # the state of this step (and the modules behind it wait for its motion)
+                back = {m for m in self.joining if self.rides(m, builder)}
+                if self.riders_away(builder):  # (then the usual time once it is back)
+                    deadline = time.monotonic() + sim.step_timeout
+                elif (live | back).issubset(got):
                     break
                 if time.monotonic() > deadline:
                     for m in sorted(live - set(got)):

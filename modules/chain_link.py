@@ -12,10 +12,19 @@ the Ticks brought (:class:`~modules.leader_state.StateCache`). One that is not �
 leader's, or a forgery with the leader's credentials — is dropped and the follower keeps
 waiting for one that is. Its rear axle's numbers are a command, which the follower's plant
 clips to the follower's limits.
+
+A module lost in a riding chain comes back where it was. Each module keeps its last few
+motions (:class:`MotionHistory`) and serves them on ``module/<id>/history``; a restarted
+follower asks its leader for them (:func:`leader_motions`) and takes again the steps its lost
+process had made or was making (``modules.process``). Meanwhile the modules behind it wait for
+its motion — not the usual quarter of ``sim.step_timeout``, but as long as a module ahead of
+them in the chain is away and may still come back (:class:`Presence`, from the members'
+liveliness tokens), and the coordinator holds the clock for it: so no link opens.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -29,6 +38,97 @@ from modules.leader_state import StateCache
 
 FIFO = 256
 """Motion messages held per module until taken (beyond it its oldest are let go)."""
+HISTORY = 16
+"""A module's own last motions kept for a restarted follower (which needs one or two)."""
+HISTORY_TIMEOUT = 2.0
+"""[wall s] how long a restarted follower waits for its leader's history."""
+
+
+class MotionHistory:
+    """A module's own last :data:`HISTORY` motion payloads, served on ``module/<id>/history``
+    to whoever asks (the access-control list lets only modules ask; a restarted follower does):
+    one reply per motion. The queries wait in a ring (a flood of them pushes out the oldest,
+    never blocks zenoh's thread) until :meth:`serve`, called in the main loop."""
+
+    def __init__(self, session: Any, keys: KeySpace, module_id: str) -> None:
+        import zenoh
+
+        self.key = keys.history(module_id)
+        self._kept: deque[bytes] = deque(maxlen=HISTORY)
+        self._queries = session.declare_queryable(self.key, zenoh.handlers.RingChannel(16))
+
+    def keep(self, payload: bytes) -> None:
+        """One more motion as published (its encoded payload)."""
+        self._kept.append(payload)
+
+    def serve(self) -> None:
+        """Answer the queries waiting."""
+        while (query := self._queries.try_recv()) is not None:
+            with query:
+                for payload in self._kept:
+                    query.reply(self.key, payload)
+
+
+def leader_motions(session: Any, keys: KeySpace, leader: str, bounds: Bounds,
+                   dropped: Callable[[str, ValueError], None],
+                   timeout: float = HISTORY_TIMEOUT) -> dict[int, Motion]:
+    """``leader``'s last motions by step, as it serves them (none: it did not answer in
+    ``timeout`` s); each checked as a motion on its own key is, its q against the leader's start
+    (a restarted module has no state of it yet)."""
+    import zenoh
+
+    key = keys.history(leader)
+    out: dict[int, Motion] = {}
+    # every reply (they share the key: zenoh's default consolidation would keep the last one)
+    for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+        if reply.ok is None:
+            continue
+        try:
+            msg = checked(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), bounds)
+            if not isinstance(msg, Motion):
+                continue
+            check_motion(None, msg, bounds)
+        except ValueError as exc:
+            dropped(key, exc)
+            continue
+        out[msg.step] = msg
+    return out
+
+
+class Presence:
+    """Who of the swarm is there, from the liveliness tokens (a callback that only notes the
+    time a member left or clears it: no zenoh call, nothing that blocks): :meth:`away_ahead`
+    tells a follower whether to keep waiting for its leader's motion."""
+
+    def __init__(self, session: Any, keys: KeySpace, rejoin_timeout: float) -> None:
+        import zenoh
+
+        self._keys = keys
+        self._put = zenoh.SampleKind.PUT
+        self.rejoin_timeout = rejoin_timeout
+        """[wall s] how long a lost module may take to come back (0: restarts off)"""
+        self.left_at: dict[str, float] = {}
+        """members gone: the wall time they left"""
+        self._sub = session.liveliness().declare_subscriber(keys.alive_all, self._take,
+                                                            history=True)
+
+    def _take(self, sample: Any) -> None:
+        try:
+            member = self._keys.parse(str(sample.key_expr)).member
+        except ValueError:
+            return
+        if member is None:
+            return
+        if sample.kind == self._put:
+            self.left_at.pop(member, None)
+        else:
+            self.left_at[member] = time.monotonic()
+
+    def away_ahead(self, ahead: list[str]) -> bool:
+        """Whether one of ``ahead`` (the modules ahead in the chain) is gone but may still
+        come back: it left less than ``rejoin_timeout`` ago."""
+        now, left = time.monotonic(), self.left_at
+        return any(now - left.get(m, -math.inf) < self.rejoin_timeout for m in ahead)
 
 
 class ChainFollower:
@@ -75,9 +175,12 @@ class ChainFollower:
             self._key = None if leader is None else self.keys.motion(leader)
 
     def wait(self, step: int, timeout: float, stop: StopFlag,
-             dropped: Callable[[str, ValueError], None]) -> Motion | None:
-        """The leader's motion of ``step``, waited for up to ``timeout`` wall seconds (None:
-        none came, or stopped)."""
+             dropped: Callable[[str, ValueError], None],
+             held: Callable[[], bool] = lambda: False,
+             idle: Callable[[], None] = lambda: None) -> Motion | None:
+        """The leader's motion of ``step``, waited for up to ``timeout`` wall seconds — and
+        beyond while ``held()`` (a module ahead is away and may come back) — calling ``idle()``
+        between polls (None: none came, or stopped)."""
         deadline = time.monotonic() + timeout
         backoff = Backoff(bell=self.bell)
         while not stop:
@@ -86,8 +189,11 @@ class ChainFollower:
             if m is not None:
                 self._got = {k: v for k, v in self._got.items() if k > step}
                 return m
-            if time.monotonic() > deadline:
+            if held():  # (and once it is back, the usual time for its motion)
+                deadline = time.monotonic() + timeout
+            elif time.monotonic() > deadline:
                 return None
+            idle()
             backoff.wait()
         return None
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 
 import numpy as np
@@ -61,9 +61,10 @@ from artpark_protocol.messages import (
 )
 from artpark_protocol.runtime import Backoff, Doorbell, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
-from modules.chain_link import ChainFollower
-from modules.leader_state import StateCache, train_behind
+from modules.chain_link import ChainFollower, MotionHistory, Presence, leader_motions
+from modules.leader_state import StateCache, chain_ahead, train_behind
 from modules.robot import RobotSide
+from modules.sensors import Readings
 from modules.world import WorldSide
 
 FIFO_CAPACITY = 4096
@@ -118,6 +119,11 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                                        sim_time=step * config.sim.control_period, kind=kind,
                                        text=text, data=data or {})))
 
+        def put_motion(m: Motion) -> None:
+            payload = encode(m)
+            pub_motion.put(payload)
+            history.keep(payload)
+
         def dropped(key: str, exc: ValueError) -> None:
             """Count a rejected message; the first of each kind is logged and announced."""
             if drops.reject(key, exc):
@@ -130,6 +136,11 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         cache = StateCache(config.module_ids, me=module_id)
         follows = ChainFollower(s, keys, bounds, bell, cache)
         """driving docked in a chain: the leader's motion messages"""
+        history = MotionHistory(s, keys, module_id)
+        """its own last motions, for a restarted follower"""
+        sup = config.supervision
+        presence = Presence(s, keys, sup.rejoin_timeout if sup.restart == "on-failure" else 0.0)
+        """who is there: a follower waits for a module ahead that may come back"""
         my_assign = keys.assign(module_id)
 
         def drain_coordinator() -> bool:
@@ -165,6 +176,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         docked_since: int | None = None
 
         def serve_status() -> None:
+            history.serve()
             while (query := status_q.try_recv()) is not None:
                 with query:
                     step = max(last_step, 0)
@@ -187,11 +199,31 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         if resumed is not None and resumed.state is not None:
             st = resumed.state
             world.resume(np.asarray(st.q, dtype=float))
-            for ev in robot.resume(resumed.assignment, st.docked_to, resumed.order):
+            for ev in robot.resume(resumed.assignment, st.docked_to, resumed.order, st.step):
                 pub_event.put(encode(ev))
             cache.follow(robot.leader)
             last_step, last_state, jump = st.step, st, True
             docked_since = st.step if st.docked_to is not None else None
+            if robot.rides:  # a link of a moving chain: it takes again the steps it missed
+                lead = None
+                upto = resumed.step  # (the coordinator's: made, or being made)
+                if robot.docked_to is not None:  # its leader's motions lead it
+                    lead = leader_motions(s, keys, robot.docked_to, bounds, dropped)
+                    upto = min(upto, max(lead, default=st.step - 1))
+                for k, q, motion in catch_up(world, robot, lead, st.step, upto):
+                    t = k * config.sim.control_period
+                    if motion is not None:
+                        put_motion(Motion(swarm=swarm, module=module_id, step=k, sim_time=t,
+                                          q=q, rear=motion))
+                    if k > st.step:  # (the state of its last step the coordinator has)
+                        last_state = ModuleState(
+                            swarm=swarm, module=module_id, step=k, sim_time=t, q=q,
+                            phase=robot.phase, leader=robot.leader, docked_to=robot.docked_to)
+                        pub_state.put(encode(last_state))
+                    last_step = k
+                if upto >= st.step:
+                    log.info("took again steps %d to %d%s", st.step, upto,
+                             f" on {robot.docked_to}'s motions" if robot.docked_to else "")
             log.info("resumed at step %d: %s%s", st.step, st.phase,
                      f" to {st.docked_to}" if st.docked_to else "")
         token = s.liveliness().declare_token(keys.alive(module_id))
@@ -272,7 +304,10 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 first = robot.drive_steps == 0 if driving else robot.follow_steps == 0
                 moves = ("driving",) if driving else ("docking", "driving")
                 if first or (lead_state is not None and lead_state.phase in moves):
-                    motion = follows.wait(k, config.sim.step_timeout / 4, stop, dropped)
+                    ahead = chain_ahead(robot.docked_to, cache.newest)
+                    motion = follows.wait(k, config.sim.step_timeout / 4, stop, dropped,
+                                          held=lambda ahead=ahead: presence.away_ahead(ahead),
+                                          idle=serve_status)
                     if motion is None:
                         log.warning("[%d] no motion from %s within %g s: standing", k,
                                     robot.docked_to, config.sim.step_timeout / 4)
@@ -283,9 +318,8 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                                            leader_rear=(motion.rear[0], motion.rear[1]))
             u, view = robot.step(readings)
             if (driving or robot.towing) and robot.rear is not None:
-                pub_motion.put(encode(Motion(swarm=swarm, module=module_id, step=k, sim_time=t,
-                                             q=[float(x) for x in q],
-                                             rear=[float(x) for x in robot.rear])))
+                put_motion(Motion(swarm=swarm, module=module_id, step=k, sim_time=t,
+                                  q=[float(x) for x in q], rear=[float(x) for x in robot.rear]))
             for note in robot.take_notes():
                 log.info("[%d] %s", k, note)
             if robot.phase == "docked" and docked_since is None:
@@ -305,6 +339,31 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
         token.undeclare()
         log.info("stopped (%s) after %d steps, %s", why, last_step + 1, drops.summary())
     return code
+
+
+def catch_up(world: WorldSide, robot: RobotSide, lead: dict[int, Motion] | None, first: int,
+             last: int) -> Iterator[tuple[int, list[float], list[float] | None]]:
+    """A restarted link of a moving chain (:attr:`~modules.robot.RobotSide.rides`) takes
+    again steps ``first`` (its last state's, made but perhaps not integrated) to ``last`` (the
+    coordinator's step): each as its lost process made it or would have, the plant integrated.
+    A follower on its leader's motions ``lead`` by step — the command from the leader's rear
+    axle and the pin's angle; standing where one is missing, as it would have after waiting for
+    it —, the head (``lead`` None) on its path (its localisation drawn anew). Yields (step, q
+    before the step, its own rear axle's motion or None) before each integration: the caller
+    publishes what the lost process may not have."""
+    for k in range(first, last + 1):
+        motion = None if lead is None else lead.get(k)
+        q = world.q.copy()
+        readings = Readings(phi=float(q[3]))
+        if lead is None:
+            readings = replace(readings, position=world.surroundings({})[0])
+        elif motion is not None:
+            readings = replace(readings, leader_rear=(motion.rear[0], motion.rear[1]),
+                               coupler_angle=world.coupler_angle(np.asarray(motion.q)))
+        u, _ = robot.step(readings)
+        rear = None if robot.rear is None else [float(x) for x in robot.rear]
+        yield k, [float(x) for x in q], rear
+        world.integrate(u, engage=robot.engage)
 
 
 def ask_resume(session: object, key: str, module_id: str, bounds: Bounds,

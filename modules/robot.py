@@ -205,6 +205,14 @@ class RobotSide:
         """A module is latched behind it (:attr:`train`, which the process sets)."""
         return bool(self.train)
 
+    @property
+    def rides(self) -> bool:
+        """It moves as a link of a chain: task ``drive`` (the head or a follower), or
+        ``follow`` docked (towed)."""
+        a = self.assignment
+        return a is not None and (a.task == "drive" or (a.task == "follow"
+                                                        and self.docked_to is not None))
+
     def set_order(self, order: list[str]) -> None:
         """The chain plan (head first), from the coordinator's chain message: the priorities
         (its own too, until an assignment brings one)."""
@@ -300,19 +308,33 @@ class RobotSide:
         return events
 
     def resume(self, assignment: Assignment | None, docked_to: str | None,
-               order: list[str]) -> list[Event]:
+               order: list[str], step: int | None = None) -> list[Event]:
         """A restarted process takes up where the lost one was: docked to ``docked_to`` (the
         latch held), else its last ``assignment`` again (a fresh controller and estimator);
-        ``order`` the chain plan. The events to publish."""
+        ``order`` the chain plan. The head of a drive takes up its path as far as the lost one
+        had driven before ``step`` (its last state's step; :meth:`_drive_ahead`). The events to
+        publish."""
         self.set_order(order)
+        a = assignment
         if docked_to is not None:
-            self.assignment = assignment
+            self.assignment = a
             self.phase, self.docked_to = "docked", docked_to
-            a = assignment
             if a is not None and a.task == "drive" and a.drive is not None:
                 self._begin_drive(a.drive)  # (a follower: its leader's motion leads it)
             return []
-        return self.assign(assignment) if assignment is not None else []
+        events = self.assign(a) if a is not None else []
+        if a is not None and a.task == "drive" and a.drive is not None and step is not None:
+            self._drive_ahead(step - a.step - 1)
+        return events
+
+    def _drive_ahead(self, steps: int) -> None:
+        """The head of a drive, restarted: the path as far as ``steps`` steps of it took it
+        (its first step is the one after the assignment's). Exact for a circle or curvature
+        profile (on odometry alone); on waypoints only the length driven is (the curvature
+        eased from zero again, pursuit on its localisation from where it stands)."""
+        for _ in range(max(0, steps)):
+            self.drive_steps += 1
+            self._head_command(Readings(phi=0.0))
 
     def _begin_drive(self, phase: int) -> None:
         """Take up the run's drive phase ``phase`` (its spec; nothing driven yet)."""

@@ -290,6 +290,69 @@ def test_a_follower_restarted_mid_drive_drives_on_behind_its_leader():
     assert f.rear == pytest.approx(cm.rear_motion(u[0], psidot, u[1], 0.1, p))
 
 
+def run_pair(c: SwarmConfig, steps: int) -> tuple[dict[str, list[np.ndarray]], dict[int, Any]]:
+    """m1 heads the drive and m2 follows on its motions, world and robot sides in one process
+    (no bus), from the step after the assignment's on: each one's q before every step, by
+    module, and m1's motion of every step."""
+    from artpark_protocol.messages import Motion
+    from modules.world import WorldSide
+
+    order = c.start.chain
+    worlds = {m: WorldSide(c, m) for m in ("m1", "m2")}
+    head, f = RobotSide(c, "m1"), RobotSide(c, "m2")
+    head.assign(drive_assignment(c, "m1", None))
+    f.resume(None, "m1", order)
+    f.assign(drive_assignment(c, "m2", "m1"))
+    qs: dict[str, list[np.ndarray]] = {"m1": [], "m2": []}
+    motions = {}
+    for k in range(1, steps + 1):
+        q1, q2 = worlds["m1"].q.copy(), worlds["m2"].q.copy()
+        u1, _ = head.step(Readings(phi=q1[3], position=worlds["m1"].surroundings({})[0]))
+        motions[k] = Motion(swarm=c.swarm, module="m1", step=k, sim_time=k * 0.05,
+                            q=list(map(float, q1)), rear=list(head.rear))
+        u2, _ = f.step(Readings(phi=q2[3], coupler_angle=worlds["m2"].coupler_angle(q1),
+                                leader_rear=head.rear))
+        worlds["m1"].integrate(u1)
+        worlds["m2"].integrate(u2)
+        qs["m1"].append(q1)
+        qs["m2"].append(q2)
+    for m in qs:
+        qs[m].append(worlds[m].q.copy())  # (after the last step)
+    return qs, motions
+
+
+@pytest.mark.parametrize("who", ["m1", "m2"])
+def test_a_link_restarted_mid_drive_takes_its_missed_steps_again_to_the_bit(who: str):
+    """catch_up: a module restarted from its state of step j takes steps j… again as the lost
+    process made them — the follower on its leader's motions, the head on its path driven
+    ahead to step j (:meth:`RobotSide.resume`) — and its truth is the lost one's, bit for
+    bit; a missing motion of the leader leaves the follower standing that step."""
+    from modules.process import catch_up
+    from modules.world import WorldSide
+
+    c = SwarmConfig.model_validate(chain_config({"length": 2, "speed": 0.1,
+                                                 "curvature": S_CURVE}))
+    qs, motions = run_pair(c, 160)
+    j, last = 120, 124  # (on the curve: the head's command changes every step)
+    # (step k is qs[.][k - 1])
+    world, robot = WorldSide(c, who), RobotSide(c, who)
+    world.resume(qs[who][j - 1])
+    leader = None if who == "m1" else "m1"
+    robot.resume(drive_assignment(c, who, leader), leader, c.start.chain, j)
+    lead = None if who == "m1" else motions
+    taken = list(catch_up(world, robot, lead, j, last))
+    assert [k for k, _, _ in taken] == list(range(j, last + 1))
+    for k, q, rear in taken:
+        assert q == list(map(float, qs[who][k - 1])) and rear is not None
+    assert np.array_equal(world.q, qs[who][last])  # the truth after step `last`, to the bit
+    if who == "m2":
+        world.resume(qs[who][j - 1])
+        robot.resume(drive_assignment(c, who, leader), leader, c.start.chain, j)
+        gap = {k: m for k, m in motions.items() if k != j}
+        (_, q, _), = list(catch_up(world, robot, gap, j, j))
+        assert np.array_equal(world.q, q)  # no motion of its leader: it stood
+
+
 def test_a_towed_follower_rides_on_its_leaders_motion_and_stands_without_it():
     """Task follow (assembly in parts): docked behind its leader, it moves as in a drive while
     its leader's motion comes, says so (phase driving), tells its own rear axle's motion to the

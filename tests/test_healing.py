@@ -242,9 +242,13 @@ def test_what_counts_as_a_failure_worth_a_restart(role: str, code: int | None,
 # one real trial of each kind
 
 
-def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str = "3mod.yaml",
+def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str | dict = "3mod.yaml",
           seed: int = 2, supervision: dict | None = None) -> dict:
-    data = yaml.safe_load((ROOT / "configs" / config).read_text())
+    """One chaos trial of a shipped config (by name) or of ``config`` itself (a dict)."""
+    if isinstance(config, dict):
+        data, config = json.loads(json.dumps(config)), "config.yaml"
+    else:
+        data = yaml.safe_load((ROOT / "configs" / config).read_text())
     data["supervision"] = {**(data.get("supervision") or {}), **(supervision or {})}
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
     data["swarm"] = f"heal{os.getpid()}"
@@ -386,3 +390,53 @@ def test_without_a_coordinator_the_result_comes_from_the_last_chain_message() ->
     assert not r.assembled and r.chain == ["a", "b"] and r.order == ["a", "b", "c"]
     assert r.docks == [dock] and r.steps == 42 and r.reason == "coordinator lost"
     assert [f.kind for f in r.faults] == ["lost"] and r.faults[0].module == "coordinator"
+
+
+# A chain of four that starts docked and drives an S-curve, 20 s simulated (the couplers pinned)
+DRIVE: dict = {
+    "swarm": "drive", "zenoh": {"listen": ["tcp/127.0.0.1:7447"]},
+    "sim": {"dt": 0.01, "control_period": 0.05, "duration": 60.0, "seed": 1},
+    "robot": {"limits": {"v_max": 0.3, "omega_max": 1.0, "phi_max_deg": 45.0}},
+    "start": {"chain": ["m1", "m2", "m3", "m4"]},
+    "scenario": [{"drive": {"speed": 0.1, "length": 2.0,
+                            "curvature": [[0.0, 0.0], [0.5, 1.0], [1.5, -1.0], [2.0, 0.0]]}}],
+}
+
+
+@pytest.fixture(scope="module")
+def undisturbed_drive(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The summary of :data:`DRIVE` run by ``up`` without a kill."""
+    folder = tmp_path_factory.mktemp("drive")
+    data = {**DRIVE, "zenoh": {"listen": [f"tcp/127.0.0.1:{free_chaos_port()}"]},
+            "swarm": f"calm{os.getpid()}"}
+    cfg = folder / "drive.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    r = subprocess.run([sys.executable, "-m", "artpark_swarm.cli", "up", str(cfg), "--out",
+                        str(folder / "run"), "--json"], capture_output=True, text=True,
+                       timeout=240, cwd=ROOT, stdin=subprocess.DEVNULL)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert processes_of(folder / "run") == []
+    return json.loads(r.stdout)
+
+
+@pytest.mark.parametrize("link", [0, 2], ids=["head", "middle"])
+def test_a_link_killed_mid_drive_comes_back_where_it_was_and_no_coupler_opens(
+        tmp_path: Path, link: int, undisturbed_drive: dict) -> None:
+    """The head or a middle link of a driving chain killed and restarted: while it is away
+    the clock and the modules behind it wait, and its restart takes again the steps its lost
+    process made (on its leader's motions, or the head on its path): the drive is the
+    undisturbed one to the last figure — every coupler gap, slip and the off-tracking. (Before,
+    a killed link's body stood while the chain drove on: couplers 5–20 mm apart.)"""
+    seed = next(s for s in range(1000)  # the first chaos seed whose one kill picks this link
+                if int(draw_kills(s, 1, 1, 0.0, 1.0, ["module"])[0].pick * 4) == link)
+    report = chaos(tmp_path, "--kill", "module", "--restart", "on-failure", "--window",
+                   "4s,16s", config=DRIVE, seed=seed)
+    (trial,) = report["trials"]
+    (kill,) = trial["kills"]
+    assert kill["killed"] and kill["target"] == f"m{link + 1}", (kill, trial["reason"])
+    assert trial["outcome"] == "full" and kill["recovery_via"] == "rejoined"
+    s, calm = summary_of(trial), undisturbed_drive
+    (drive,), (calm_drive,) = s["phases"], calm["phases"]
+    assert drive["ok"], drive["reason"]
+    assert drive["drive"] == calm_drive["drive"] and s["steps"] == calm["steps"]
+    assert [(f["module"], f["kind"]) for f in s["faults"]] == [(kill["target"], "left")]

@@ -710,3 +710,71 @@ def test_a_leaders_motion_sent_before_its_follower_follows_is_kept():
         follower.follow("m1")  # the Tick of the drive's first step taken
         got = follower.wait(1, 2.0, StopFlag(), lambda key, exc: None)
     assert got is not None and got.module == "m1" and got.step == 1
+
+
+def test_a_restarted_follower_gets_its_leaders_last_motions_and_waits_while_it_is_away():
+    """Real zenoh on loopback. A module serves its last HISTORY motions (the oldest let go);
+    a restarted follower gets them all, by step. Presence follows the liveliness tokens: the
+    leader gone, a module behind it keeps waiting for its motion past the usual timeout, and
+    takes the one that comes a second later; the leader back, it is no longer away."""
+    import threading
+    import time
+
+    from artpark_protocol.runtime import Doorbell, StopFlag
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import HISTORY, ChainFollower, MotionHistory, Presence, leader_motions
+
+    c, bounds, keys, z = _row_on_loopback(3)
+    drops: list[str] = []
+
+    def dropped(key: str, exc: ValueError) -> None:
+        drops.append(key)
+
+    with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
+        history = MotionHistory(leader, keys, "m1")
+        for step in range(1, HISTORY + 5):
+            history.keep(_motion_at_start(c, "m1", step))
+        server = threading.Thread(target=lambda: [history.serve() or time.sleep(0.01)
+                                                  for _ in range(300)], daemon=True)
+        server.start()  # (the leader's main loop serves the queries)
+        deadline = time.monotonic() + 10.0
+        while not (got := leader_motions(follower, keys, "m1", bounds, dropped, timeout=0.5)):
+            assert time.monotonic() < deadline, "no history within 10 s"
+        assert sorted(got) == list(range(5, HISTORY + 5))
+        assert all(m.module == "m1" and m.step == k for k, m in got.items())
+
+        presence = Presence(follower, keys, rejoin_timeout=5.0)
+        token = leader.liveliness().declare_token(keys.alive("m1"))
+        while "m1" not in presence.left_at:  # (its leave: a sample of the tokens' key)
+            token.undeclare()
+            assert time.monotonic() < deadline + 10.0, "the leader's leave never seen"
+            time.sleep(0.05)
+            if "m1" not in presence.left_at:
+                token = leader.liveliness().declare_token(keys.alive("m1"))
+        assert presence.away_ahead(["m1", "m2"])
+        assert not presence.away_ahead(["m2", "m3"])  # (never seen gone: not away)
+        links = ChainFollower(follower, keys, bounds, Doorbell(),
+                              StateCache(c.module_ids, me="m2"))
+        links.follow("m1")
+        pub = leader.declare_publisher(keys.motion("m1"))
+        taken = threading.Event()
+
+        def late() -> None:  # a second after the wait began, until it is taken
+            time.sleep(1.0)
+            while not taken.wait(0.05):
+                pub.put(_motion_at_start(c, "m1", 30))
+
+        sender = threading.Thread(target=late, daemon=True)
+        sender.start()
+        t0 = time.monotonic()
+        m = links.wait(30, 0.2, StopFlag(), dropped, held=lambda: presence.away_ahead(["m1"]))
+        taken.set()
+        assert m is not None and m.step == 30 and time.monotonic() - t0 >= 0.9
+        token = leader.liveliness().declare_token(keys.alive("m1"))
+        while presence.away_ahead(["m1"]):
+            assert time.monotonic() < deadline + 20.0, "the leader's return never seen"
+            time.sleep(0.01)
+        sender.join()
+        server.join()
+        token.undeclare()
+    assert drops == []
