@@ -51,6 +51,14 @@ parallel assembly; a goal of a disperse phase), open the latch to its leader (an
 drive as part of the assembled chain (the head along the phase's path, a follower after its
 leader), ride docked behind its leader while its part's first module docks (assembly in
 parts)."""
+
+
+def rides(task: Task | None, docked: bool) -> bool:
+    """Whether a module with this task moves as a link of a chain: ``drive`` (the head or a
+    follower), or ``follow`` while ``docked`` (towed)."""
+    return task == "drive" or (task == "follow" and docked)
+
+
 Phase = Literal["idle", "docking", "docked", "holding", "staging", "waiting", "undocking",
                 "driving"]
 """What a module is doing: nothing, docking, docked (attached), holding (the head), driving to

@@ -20,18 +20,20 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, LAUNCHER, RECORDER
 from artpark_protocol.keys import KeySpace
 from artpark_protocol.messages import (
+    Assignment,
     FaultRecord,
     ModuleState,
     PhaseRecord,
     ResumeRecord,
     RunResult,
     Status,
+    rides,
 )
 from artpark_protocol.runtime import Backoff, StopFlag
 from artpark_protocol.security import acl_config
@@ -52,6 +54,21 @@ PACE_SLICE = 0.1
 LEDGER_EVENTS = frozenset({"docked", "fault", "collision", "replan", "rejoined", "resumed",
                            "undocked", "phase"})
 """Events after which the chain message (which carries the ledger) is published again."""
+
+
+def riders(sent: Mapping[str, Assignment], last: Mapping[str, ModuleState]) -> set[str]:
+    """The modules that move as links of a chain (:func:`~artpark_protocol.messages.rides`),
+    by their last assignment ``sent`` and last state."""
+    return {m for m, a in sent.items()
+            if rides(a.task, m in last and last[m].docked_to is not None)}
+
+
+def moving_links(sent: Mapping[str, Assignment], last: Mapping[str, ModuleState]) -> set[str]:
+    """The links of a moving chain: the modules that ride (:func:`riders`) and those they ride
+    behind (the head of a part that docks towing it, too)."""
+    riding = riders(sent, last)
+    return riding | {st.docked_to for m in riding
+                     if (st := last.get(m)) is not None and st.docked_to is not None}
 
 
 class Coordinator:
@@ -197,21 +214,14 @@ class Coordinator:
             f"the recorder stayed more than {sup.recorder_lag} steps behind for "
             f"{sup.rejoin_timeout:g} s; the clock no longer waits for it", "slow", 0.001)
 
-    def rides(self, m: str, builder: ChainBuilder) -> bool:
-        """Module ``m`` moves as a link of a chain: task ``drive`` (the head or a follower),
-        or ``follow`` docked (towed)."""
-        a, st = self.hub.sent.get(m), builder.last.get(m)
-        return a is not None and (a.task == "drive" or (
-            a.task == "follow" and st is not None and st.docked_to is not None))
-
     def riders_away(self, builder: ChainBuilder) -> list[str]:
-        """The lost modules whose place is kept (restarts on) that move as links of a chain
-        (:meth:`rides`). The modules behind one wait for its motion, and its restart takes
-        again the steps its lost process missed (:func:`modules.process.catch_up`): the step
-        waits for it, so that no link of a moving chain opens."""
+        """The lost modules whose place is kept (restarts on) that are links of a moving chain
+        (:func:`moving_links`). The modules behind one wait for its motion while it is away,
+        and its restart takes again the steps its lost process missed (a rider's exactly): the
+        step waits for it, so that no link of a moving chain opens."""
         now = time.monotonic()
-        return [m for m, until in sorted(self.away.items())
-                if until > now and self.rides(m, builder)]
+        links = moving_links(self.hub.sent, builder.last)
+        return [m for m, until in sorted(self.away.items()) if until > now and m in links]
 
     def _hold_clock(self, k: int, t: float, builder: ChainBuilder, live: set[str],
                     waiting: Callable[[], bool], timeout: float, gave_up: str, kind: str,
@@ -368,7 +378,7 @@ class Coordinator:
                 self.handle_membership(k, t, builder, live)
                 # a rider lost and back in this step is waited for too: its restart sends
                 # the state of this step (and the modules behind it wait for its motion)
-                back = {m for m in self.joining if self.rides(m, builder)}
+                back = self.joining & riders(self.hub.sent, builder.last)
                 if self.riders_away(builder):  # (then the usual time once it is back)
                     deadline = time.monotonic() + sim.step_timeout
                 elif (live | back).issubset(got):

@@ -87,7 +87,15 @@ from artpark_core.planning.pursuit import pursue
 from artpark_core.robot import RobotParams
 from artpark_protocol.checks import CONTRADICTORY, SELF_REFERENCE, UNKNOWN_ID
 from artpark_protocol.config import DrivePhase, SwarmConfig
-from artpark_protocol.messages import MISADDRESSED, Assignment, Event, Phase, Rejected, RobotView
+from artpark_protocol.messages import (
+    MISADDRESSED,
+    Assignment,
+    Event,
+    Phase,
+    Rejected,
+    RobotView,
+    rides,
+)
 from modules.sensors import Readings
 
 COUPLING_CONE = math.radians(30.0)
@@ -210,8 +218,7 @@ class RobotSide:
         """It moves as a link of a chain: task ``drive`` (the head or a follower), or
         ``follow`` docked (towed)."""
         a = self.assignment
-        return a is not None and (a.task == "drive" or (a.task == "follow"
-                                                        and self.docked_to is not None))
+        return rides(a.task if a is not None else None, self.docked_to is not None)
 
     def set_order(self, order: list[str]) -> None:
         """The chain plan (head first), from the coordinator's chain message: the priorities

@@ -674,3 +674,29 @@ def test_a_follower_whose_way_runs_along_the_chain_is_routed_round_it(j):
             assert last[0] == pytest.approx(at[0] - ROUTE_PAST)
     if j > 1:
         assert routed > 10 and straight > 10  # the sweep has both kinds
+
+
+def test_the_links_of_a_moving_chain_are_its_riders_and_whom_they_ride_behind():
+    """Whom the step waits for when lost: every module of a driving chain (head and
+    followers), a towed follower and the part's head it rides behind — not a module docking on
+    its own, a towed module not docked, nor a docked one standing."""
+    from artpark_protocol.messages import Assignment
+    from coordinator.process import moving_links
+
+    def a(m: str, task: str, leader: str | None = None) -> Assignment:
+        return Assignment(swarm="s", module="coordinator", step=3, sim_time=0.15, to=m,
+                          task=task, leader=leader, drive=0 if task == "drive" else None)
+
+    def st(m: str, docked_to: str | None) -> ModuleState:
+        return ModuleState(swarm="s", module=m, step=3, sim_time=0.15, q=[0.0] * 4,
+                           phase="docked" if docked_to else "docking", docked_to=docked_to)
+
+    sent = {"m1": a("m1", "drive"), "m2": a("m2", "drive", "m1"),  # a chain drives
+            "m5": a("m5", "dock", "m4"), "m6": a("m6", "follow", "m5"),  # a part docks, towing
+            "m7": a("m7", "follow", "m6"), "m8": a("m8", "dock", "m3"),  # m7 not docked yet
+            "m9": a("m9", "hold"), "m10": a("m10", "idle", None)}  # standing, m10 docked
+    last = {"m1": st("m1", None), "m2": st("m2", "m1"), "m5": st("m5", None),
+            "m6": st("m6", "m5"), "m7": st("m7", None), "m8": st("m8", None),
+            "m9": st("m9", None), "m10": st("m10", "m9")}
+    assert moving_links(sent, last) == {"m1", "m2", "m5", "m6"}
+    assert moving_links({}, last) == set() and moving_links(sent, {}) == {"m1", "m2"}
