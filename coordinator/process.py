@@ -219,6 +219,8 @@ class Coordinator:
         (:func:`moving_links`). The modules behind one wait for its motion while it is away,
         and its restart takes again the steps its lost process missed (a rider's exactly): the
         step waits for it, so that no link of a moving chain opens."""
+        if not self.away:
+            return []  # (the step loop asks at every poll: mostly no one is away)
         now = time.monotonic()
         links = moving_links(self.hub.sent, builder.last)
         return [m for m, until in sorted(self.away.items()) if until > now and m in links]
@@ -378,10 +380,12 @@ class Coordinator:
                 self.handle_membership(k, t, builder, live)
                 # a rider lost and back in this step is waited for too: its restart sends
                 # the state of this step (and the modules behind it wait for its motion)
-                back = self.joining & riders(self.hub.sent, builder.last)
+                back: set[str] = set()
+                if self.joining:
+                    back = self.joining & riders(self.hub.sent, builder.last)
                 if self.riders_away(builder):  # (then the usual time once it is back)
                     deadline = time.monotonic() + sim.step_timeout
-                elif (live | back).issubset(got):
+                elif live.issubset(got) and back.issubset(got):
                     break
                 if time.monotonic() > deadline:
                     for m in sorted(live - set(got)):
