@@ -106,7 +106,9 @@ class Hub:
 
     def serve_resume(self, k: int, last: dict[str, ModuleState], order: list[str]) -> None:
         """Answer the queued resume queries of restarted modules: each its last state as the
-        coordinator has it (None before the run), its last assignment, the plan."""
+        coordinator has it (None before the run), its last assignment, the plan; stamped with
+        step ``k``, the last step the swarm has made or is making (a restarted link of a moving
+        chain takes its steps again up to it)."""
         while (query := self.resume_q.try_recv()) is not None:
             with query:
                 try:

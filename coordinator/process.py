@@ -236,7 +236,7 @@ class Coordinator:
             if time.monotonic() > deadline:
                 self.hub.event(k, "fault", gave_up, {"module": RECORDER, "kind": kind})
                 return False
-            self.hub.serve_resume(k, builder.last, builder.order)
+            self.hub.serve_resume(max(k - 1, 0), builder.last, builder.order)  # (k: not made)
             self.handle_membership(k, t, builder, live)
             self.hub.bell.wait(pause)
         return True
@@ -369,7 +369,7 @@ class Coordinator:
             if sim.realtime > 0:
                 due = wall0 + t / sim.realtime
                 while not self.stop and (delay := due - time.monotonic()) > 0:
-                    self.hub.serve_resume(k, builder.last, builder.order)
+                    self.hub.serve_resume(max(k - 1, 0), builder.last, builder.order)
                     time.sleep(min(delay, PACE_SLICE))  # a signal is seen within a slice
             got, self.prefill = self.prefill, {}
             self.hub.tick(k, builder.latest(k))
