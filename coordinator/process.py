@@ -9,7 +9,10 @@ and the assembly (:mod:`coordinator.chain`, :mod:`coordinator.assembly`).
    k (at most ``sim.step_timeout`` wall seconds: a module still missing is a ``stalled`` fault
    and is no longer waited for), lets :class:`~coordinator.chain.ChainBuilder` decide, publishes
    its assignments and events, then Tick k + 1. ``sim.realtime = F > 0`` paces Tick k at
-   F × wall clock. A liveliness DELETE of a module is a ``left`` fault at once.
+   F × wall clock. A liveliness DELETE of a module is a ``left`` fault at once; while a lost
+   link of a moving chain (:func:`moving_links`) is away with its place kept, the step waits
+   for it — the modules behind it wait for its motion, and its restart sends its state of the
+   step.
 4. Ends when the chain is complete, when a module it needs is gone, at ``sim.duration``, or on
    SIGTERM/SIGINT: publishes ``done`` (the :class:`~artpark_protocol.messages.RunResult` in its
    data: the one account of the run), waits for the others to leave (it is their hub) and

@@ -23,7 +23,11 @@ last state: when the run is under way — this process replaces a lost one — i
 that state (its last published one), its latch and its assignment, and the first Tick it takes
 may be any later step. It serves its own status (``module/<id>/status``: its last state, its
 assignment, the last chain message it heard — the run's ledger — and since when it is docked) to
-a restarted coordinator. When the coordinator leaves it holds (no Tick, no motion) and waits up
+a restarted coordinator. A link of a moving chain (:attr:`~modules.robot.RobotSide.rides`)
+then takes again the steps from its last state's to the coordinator's (:func:`catch_up`), on
+its leader's last motions (``module/<leader>/history``, which every module serves of its own)
+or, the head, on its path; and while a module ahead of it is away, a follower waits for its
+leader's motion (:mod:`modules.chain_link`). When the coordinator leaves it holds (no Tick, no motion) and waits up
 to ``supervision.hub_timeout`` for it to come back — zenoh reconnects by itself — then takes
 the next Tick again (a repeat of its last step, whose state the new coordinator has from its
 status, is passed over).
