@@ -21,16 +21,16 @@ leader's and the other modules' states from the Tick:
 Resuming. On start it asks the coordinator (``coordinator/resume/<id>``, a query) for its own
 last state: when the run is under way — this process replaces a lost one — its body takes up
 that state (its last published one), its latch and its assignment, and the first Tick it takes
-may be any later step. It serves its own status (``module/<id>/status``: its last state, its
-assignment, the last chain message it heard — the run's ledger — and since when it is docked) to
-a restarted coordinator. A link of a moving chain (:attr:`~modules.robot.RobotSide.rides`)
-then takes again the steps from its last state's to the coordinator's (:func:`catch_up`), on
-its leader's last motions (``module/<leader>/history``, which every module serves of its own)
-or, the head, on its path; and while a module ahead of it is away, a follower waits for its
-leader's motion (:mod:`modules.chain_link`). When the coordinator leaves it holds (no Tick, no motion) and waits up
-to ``supervision.hub_timeout`` for it to come back — zenoh reconnects by itself — then takes
-the next Tick again (a repeat of its last step, whose state the new coordinator has from its
-status, is passed over).
+may be any later step. A link of a moving chain (:attr:`~modules.robot.RobotSide.rides`) first
+takes again the steps from its last state's to the coordinator's (:func:`catch_up`): a follower
+on its leader's last motions (``module/<leader>/history``, which every module serves of its
+own), the head on its path. While a module ahead of it is away, a follower waits for its
+leader's motion (:mod:`modules.chain_link`). It serves its own status (``module/<id>/status``:
+its last state, its assignment, the last chain message it heard — the run's ledger — and since
+when it is docked) to a restarted coordinator. When the coordinator leaves it holds (no Tick,
+no motion) and waits up to ``supervision.hub_timeout`` for it to come back — zenoh reconnects
+by itself — then takes the next Tick again (a repeat of its last step, whose state the new
+coordinator has from its status, is passed over).
 
 Exits on the coordinator's ``done`` event, when the coordinator stays away beyond
 ``supervision.hub_timeout``, or on SIGTERM/SIGINT — always closing its zenoh session.
