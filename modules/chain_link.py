@@ -13,12 +13,14 @@ leader's, or a forgery with the leader's credentials — is dropped and the foll
 waiting for one that is. Its rear axle's numbers are a command, which the follower's plant
 clips to the follower's limits.
 
-A module lost in a riding chain comes back where it was. Each module keeps its last few
-motions (:class:`MotionHistory`) and serves them on ``module/<id>/history``; a restarted
-follower asks its leader for them (:func:`leader_motions`) and takes again the steps its lost
-process had made or was making (``modules.process``). Meanwhile the modules behind it wait for
-its motion — not the usual quarter of ``sim.step_timeout``, but as long as a module ahead of
-them in the chain is away and may still come back (:class:`Presence`, from the members'
+A module lost in a riding chain comes back where it was. Each module keeps its last few motions
+(:class:`MotionHistory`) and serves them on ``module/<id>/history``; a restarted follower asks
+its leader for them (:func:`leader_motions`) and takes again the steps its lost process had
+made or was making (``modules.process``) — once its leader is there: a leader lost with it is
+waited for (:meth:`Presence.wait_present`), for it serves the motions of its own steps taken
+again only when it is back (it declares its token then). Meanwhile the modules behind it wait
+for its motion — not the usual quarter of ``sim.step_timeout``, but as long as a module ahead
+of them in the chain is away and may still come back (:class:`Presence`, from the members'
 liveliness tokens), and the coordinator holds the clock for it: so no link opens.
 """
 
@@ -109,6 +111,8 @@ class Presence:
         """[wall s] how long a lost module may take to come back (0: restarts off)"""
         self.left_at: dict[str, float] = {}
         """members gone: the wall time they left"""
+        self.present: set[str] = set()
+        """members whose token is there"""
         self._sub = session.liveliness().declare_subscriber(keys.alive_all, self._take,
                                                             history=True)
 
@@ -121,14 +125,29 @@ class Presence:
             return
         if sample.kind == self._put:
             self.left_at.pop(member, None)
+            self.present.add(member)
         else:
             self.left_at[member] = time.monotonic()
+            self.present.discard(member)
 
     def away_ahead(self, ahead: list[str]) -> bool:
         """Whether one of ``ahead`` (the modules ahead in the chain) is gone but may still
         come back: it left less than ``rejoin_timeout`` ago."""
         now, left = time.monotonic(), self.left_at
         return any(now - left.get(m, -math.inf) < self.rejoin_timeout for m in ahead)
+
+    def wait_present(self, member: str, timeout: float, stop: StopFlag) -> bool:
+        """Wait up to ``timeout`` wall seconds for ``member``'s token (a restarted follower
+        whose leader is itself being restarted: its history comes once the leader has taken
+        its own steps again, and the leader declares its token only then); whether it is
+        there. A new subscriber hears the tokens already there soon after it is declared, so
+        a present member is seen within a few polls."""
+        deadline = time.monotonic() + timeout
+        while member not in self.present:
+            if stop or time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
 
 
 class ChainFollower:
@@ -218,3 +237,36 @@ class ChainFollower:
                 dropped(key, exc)
                 continue
             self._got[msg.step] = msg
+
+
+def leader_lead(session: Any, keys: KeySpace, follows: ChainFollower, presence: Presence,
+                leader: str, first: int, last: int, bounds: Bounds,
+                dropped: Callable[[str, ValueError], None], timeout: float, stop: StopFlag
+                ) -> tuple[dict[int, Motion], bool]:
+    """The motions of ``leader`` by step that a restarted follower takes its steps ``first``
+    (its last state's) to ``last`` (the coordinator's) again on, and whether the leader is
+    there.
+
+    A leader lost with it is waited for first (:meth:`Presence.wait_present`, up to
+    ``rejoin_timeout``): it declares its token once it has taken its own steps again, and
+    serves their motions then. Its history (:func:`leader_motions`) may still end before
+    ``last`` although it was moving at the follower's last step: a module ahead of it is away
+    and the clock holds. Its next motions are then waited for as they come (``follows``, each
+    up to ``timeout`` and beyond while the leader is there, for half ``rejoin_timeout`` in all):
+    the steps the follower takes again end where the leader's motions do."""
+    there = presence.wait_present(leader, presence.rejoin_timeout, stop)
+    lead = leader_motions(session, keys, leader, bounds, dropped)
+    made = max(lead, default=-1)
+    if there and first - 1 <= made < last:
+        follows.follow(leader)
+        give_up = time.monotonic() + presence.rejoin_timeout / 2
+
+        def held() -> bool:
+            return leader in presence.present and time.monotonic() < give_up
+
+        for k in range(made + 1, last + 1):
+            motion = follows.wait(k, timeout, stop, dropped, held=held)
+            if motion is None:
+                break
+            lead[k] = motion
+    return lead, there

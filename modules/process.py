@@ -24,13 +24,14 @@ that state (its last published one), its latch and its assignment, and the first
 may be any later step. A link of a moving chain (:attr:`~modules.robot.RobotSide.rides`) first
 takes again the steps from its last state's to the coordinator's (:func:`catch_up`): a follower
 on its leader's last motions (``module/<leader>/history``, which every module serves of its
-own), the head on its path. While a module ahead of it is away, a follower waits for its
-leader's motion (:mod:`modules.chain_link`). It serves its own status (``module/<id>/status``:
-its last state, its assignment, the last chain message it heard — the run's ledger — and since
-when it is docked) to a restarted coordinator. When the coordinator leaves it holds (no Tick,
-no motion) and waits up to ``supervision.hub_timeout`` for it to come back — zenoh reconnects
-by itself — then takes the next Tick again (a repeat of its last step, whose state the new
-coordinator has from its status, is passed over).
+own; a leader lost with it is waited for until it is back), the head on its path. While a
+module ahead of it is away, a follower waits for its leader's motion
+(:mod:`modules.chain_link`). It serves its own status (``module/<id>/status``: its last state,
+its assignment, the last chain message it heard — the run's ledger — and since when it is
+docked) to a restarted coordinator. When the coordinator leaves it holds (no Tick, no motion)
+and waits up to ``supervision.hub_timeout`` for it to come back — zenoh reconnects by itself —
+then takes the next Tick again (a repeat of its last step, whose state the new coordinator has
+from its status, is passed over).
 
 Exits on the coordinator's ``done`` event, when the coordinator stays away beyond
 ``supervision.hub_timeout``, or on SIGTERM/SIGINT — always closing its zenoh session.
@@ -65,7 +66,7 @@ from artpark_protocol.messages import (
 )
 from artpark_protocol.runtime import Backoff, Doorbell, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
-from modules.chain_link import ChainFollower, MotionHistory, Presence, leader_motions
+from modules.chain_link import ChainFollower, MotionHistory, Presence, leader_lead
 from modules.leader_state import StateCache, chain_ahead, train_behind
 from modules.robot import RobotSide
 from modules.sensors import Readings
@@ -212,7 +213,16 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 lead = None
                 upto = resumed.step  # (the coordinator's: made, or being made)
                 if robot.docked_to is not None:  # its leader's motions lead it
-                    lead = leader_motions(s, keys, robot.docked_to, bounds, dropped)
+                    t0 = time.monotonic()
+                    lead, there = leader_lead(s, keys, follows, presence, robot.docked_to,
+                                              st.step, upto, bounds, dropped,
+                                              config.sim.step_timeout / 4, stop)
+                    if not there:
+                        log.warning("%s is not there: taking its steps again without it",
+                                    robot.docked_to)
+                    elif time.monotonic() - t0 > 0.5:
+                        log.info("waited %.1f s for %s's motions", time.monotonic() - t0,
+                                 robot.docked_to)
                     upto = min(upto, max(lead, default=st.step - 1))
                 for k, q, motion in catch_up(world, robot, lead, st.step, upto):
                     t = k * config.sim.control_period

@@ -440,3 +440,34 @@ def test_a_link_killed_mid_drive_comes_back_where_it_was_and_no_coupler_opens(
     assert drive["ok"], drive["reason"]
     assert drive["drive"] == calm_drive["drive"] and s["steps"] == calm["steps"]
     assert [(f["module"], f["kind"]) for f in s["faults"]] == [(kill["target"], "left")]
+
+
+def kill_targets(seed: int, kills: int, modules: list[str]) -> list[str]:
+    """The modules a chaos trial (trial 1 of ``seed``, ``kills`` kills of modules at one step)
+    hits, in kill order: each among the ones still alive (:func:`choose_target`)."""
+    pool, out = sorted(modules), []
+    for kill in draw_kills(seed, 1, kills, 0.0, 1.0, ["module"]):
+        out.append(pool.pop(min(int(kill.pick * len(pool)), len(pool) - 1)))
+    return out
+
+
+def test_three_links_killed_at_once_mid_drive_come_back_where_they_were(
+        tmp_path: Path, undisturbed_drive: dict) -> None:
+    """The tail, its leader and theirs killed in one step of a drive, in that order (so the
+    launcher starts the tail again first): each restarted follower waits until its leader is
+    back and has taken its own steps again, then takes its own on the leader's motions — the
+    drive is the undisturbed one. (Before, a follower back before its leader found no motions
+    to take its missed steps on, and its coupler opened by a step or two: 5–10 mm.)"""
+    seed = next(s for s in range(1000) if kill_targets(s, 3, ["m1", "m2", "m3", "m4"])
+                == ["m4", "m3", "m2"])
+    report = chaos(tmp_path, "--kill", "module", "--kills-per-trial", "3", "--restart",
+                   "on-failure", "--window", "8s,8.02s", config=DRIVE, seed=seed)
+    (trial,) = report["trials"]
+    assert [k["target"] for k in trial["kills"]] == ["m4", "m3", "m2"]
+    assert all(k["killed"] and k["recovery_via"] == "rejoined" for k in trial["kills"])
+    assert trial["outcome"] == "full", trial["reason"]
+    s, calm = summary_of(trial), undisturbed_drive
+    (drive,), (calm_drive,) = s["phases"], calm["phases"]
+    assert drive["ok"], drive["reason"]
+    assert drive["drive"] == calm_drive["drive"] and s["steps"] == calm["steps"]
+    assert sorted(f["module"] for f in s["faults"]) == ["m2", "m3", "m4"]

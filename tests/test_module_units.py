@@ -778,3 +778,65 @@ def test_a_restarted_follower_gets_its_leaders_last_motions_and_waits_while_it_i
         server.join()
         token.undeclare()
     assert drops == []
+
+
+def test_a_restarted_follower_waits_for_its_leader_lost_with_it_and_for_its_next_motions():
+    """Real zenoh on loopback. A follower restarted at step 10 while its leader, lost too, is
+    not yet back: it waits for the leader's token, gets its history (steps 1–10), and — the
+    coordinator at step 12, the leader still waiting for a module ahead of it — waits for its
+    motions of steps 11 and 12 as they come, a second later. A leader that never comes is
+    waited for only ``rejoin_timeout``: then neither motions nor presence."""
+    import threading
+    import time
+
+    from artpark_protocol.runtime import Doorbell, StopFlag
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import ChainFollower, MotionHistory, Presence, leader_lead
+
+    c, bounds, keys, z = _row_on_loopback(3)
+    drops: list[str] = []
+
+    def dropped(key: str, exc: ValueError) -> None:
+        drops.append(key)
+
+    with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
+        presence = Presence(follower, keys, rejoin_timeout=20.0)
+        links = ChainFollower(follower, keys, bounds, Doorbell(),
+                              StateCache(c.module_ids, me="m2"))
+        done = threading.Event()
+        back: list[float] = []
+
+        def leader_comes_back() -> None:
+            time.sleep(0.5)
+            history = MotionHistory(leader, keys, "m1")
+            for step in range(1, 11):
+                history.keep(_motion_at_start(c, "m1", step))
+            token = leader.liveliness().declare_token(keys.alive("m1"))
+            back.append(time.monotonic())
+            pub = leader.declare_publisher(keys.motion("m1"))
+            while not done.wait(0.02):
+                history.serve()
+                if time.monotonic() - back[0] > 1.0:  # its module ahead is back: it steps on
+                    pub.put(_motion_at_start(c, "m1", 11))
+                    pub.put(_motion_at_start(c, "m1", 12))
+            token.undeclare()
+
+        server = threading.Thread(target=leader_comes_back, daemon=True)
+        server.start()
+        t0 = time.monotonic()
+        try:
+            lead, there = leader_lead(follower, keys, links, presence, "m1", 10, 12, bounds,
+                                      dropped, 0.2, StopFlag())
+        finally:
+            done.set()
+            server.join()
+        assert there and sorted(lead) == list(range(1, 13))
+        assert all(m.module == "m1" and m.step == k for k, m in lead.items())
+        assert back and back[0] - t0 >= 0.4 and time.monotonic() - back[0] >= 0.9
+
+        gone = Presence(follower, keys, rejoin_timeout=0.5)
+        t0 = time.monotonic()
+        lead, there = leader_lead(follower, keys, links, gone, "m3", 10, 12, bounds, dropped,
+                                  0.2, StopFlag())
+        assert not there and lead == {} and time.monotonic() - t0 >= 0.5
+    assert drops == []
