@@ -44,6 +44,8 @@ HISTORY = 16
 """A module's own last motions kept for a restarted follower (which needs one or two)."""
 HISTORY_TIMEOUT = 2.0
 """[wall s] how long a restarted follower waits for its leader's history."""
+ASK_TIMEOUT = 0.2
+"""[wall s] how long a follower waiting for a late motion waits for its leader's history."""
 
 
 class MotionHistory:
@@ -175,6 +177,7 @@ class ChainFollower:
             keys.motion(m): deque(maxlen=FIFO) for m in sorted(bounds.modules)}
         """per motion key of the run's modules, its samples (others' keys are let go)"""
         self._sub = session.declare_subscriber(keys.motions, self._take)
+        self._session = session
         self._got: dict[int, Motion] = {}
 
     def _take(self, sample: Any) -> None:
@@ -199,8 +202,14 @@ class ChainFollower:
              idle: Callable[[], None] = lambda: None) -> Motion | None:
         """The leader's motion of ``step``, waited for up to ``timeout`` wall seconds — and
         beyond while ``held()`` (a module ahead is away and may come back) — calling ``idle()``
-        between polls (None: none came, or stopped)."""
-        deadline = time.monotonic() + timeout
+        between polls (None: none came, or stopped).
+
+        One that is late is asked of the leader's history too, every quarter of ``timeout``:
+        a motion published as the hub went down is lost with it, and the leader, which has
+        made that step, will not send it again (killed with the hub mid-step, the clock comes
+        back at the step the follower had not begun)."""
+        start = time.monotonic()
+        deadline, ask = start + timeout, start + timeout / 4
         backoff = Backoff(bell=self.bell)
         while not stop:
             self.drain(dropped)
@@ -208,13 +217,36 @@ class ChainFollower:
             if m is not None:
                 self._got = {k: v for k, v in self._got.items() if k > step}
                 return m
+            now = time.monotonic()
             if held():  # (and once it is back, the usual time for its motion)
-                deadline = time.monotonic() + timeout
-            elif time.monotonic() > deadline:
+                deadline = now + timeout
+            elif now > deadline:
                 return None
+            if now >= ask:
+                self._ask_history(dropped)
+                ask = time.monotonic() + timeout / 4
+                continue
             idle()
             backoff.wait()
         return None
+
+    def _ask_history(self, dropped: Callable[[str, ValueError], None]) -> None:
+        """Take the leader's last motions (:func:`leader_motions`) that are newer than its last
+        state in the cache, checked against it as :meth:`drain` checks those that come."""
+        leader = self.leader
+        if leader is None:
+            return
+        prev = self.cache.newest.get(leader)
+        for k, msg in leader_motions(self._session, self.keys, leader, self.bounds, dropped,
+                                     timeout=ASK_TIMEOUT).items():
+            if k in self._got or (prev is not None and k <= prev.step):
+                continue
+            try:
+                check_motion(prev, msg, self.bounds)
+            except ValueError as exc:
+                dropped(self.keys.history(leader), exc)
+                continue
+            self._got[k] = msg
 
     def drain(self, dropped: Callable[[str, ValueError], None]) -> None:
         """Take the queued messages (the leader's kept, the others' let go)."""

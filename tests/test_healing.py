@@ -471,3 +471,24 @@ def test_three_links_killed_at_once_mid_drive_come_back_where_they_were(
     assert drive["ok"], drive["reason"]
     assert drive["drive"] == calm_drive["drive"] and s["steps"] == calm["steps"]
     assert sorted(f["module"] for f in s["faults"]) == ["m2", "m3", "m4"]
+
+
+def test_the_coordinator_killed_mid_drive_loses_no_motion_and_no_coupler_opens(
+        tmp_path: Path, undisturbed_drive: dict) -> None:
+    """The coordinator — and with it the hub — killed in a step of a drive: a motion on its
+    way dies with the hub, and the leader, which has made that step, does not send it again;
+    its follower, late for it, asks the leader's history, and no link stands a step. The new
+    coordinator begins the drive phase anew from where the chain stands (DESIGN §5), so its
+    record starts there; its couplers are as close as undisturbed and the run as long. (Before,
+    the followers of the step stood: couplers 5.04 mm apart, the drive failed.)"""
+    report = chaos(tmp_path, "--kill", "coordinator", "--restart", "on-failure", "--window",
+                   "8s,8.02s", config=DRIVE, seed=5)
+    (trial,) = report["trials"]
+    (kill,) = trial["kills"]
+    assert kill["killed"] and kill["target"] == "coordinator", (kill, trial["reason"])
+    assert trial["outcome"] == "full", trial["reason"]
+    s, calm = summary_of(trial), undisturbed_drive
+    (drive,), (calm_drive,) = s["phases"], calm["phases"]
+    assert drive["ok"], drive["reason"]
+    assert drive["drive"]["max_gap"] <= calm_drive["drive"]["max_gap"]
+    assert s["steps"] == calm["steps"] and s["faults"] == []
