@@ -130,7 +130,7 @@ class Coordinator:
         for a in actions:
             if a.kind == "assign":
                 assert a.module is not None and a.task is not None
-                if a.module not in builder.gone:
+                if a.module not in builder.gone or a.module in self.away:  # (place kept)
                     self.hub.assign(k, a.module, a.task, a.leader, a.pose, a.rank, a.distance,
                                     a.speed, a.drive, a.via)
         for a in actions:
@@ -307,7 +307,19 @@ class Coordinator:
         for m, o in heard.items():
             b.last.setdefault(m, o)
         b.lay_out()
-        last_step = max(st.state.step for st in with_state.values() if st.state is not None)
+        # a link restarting too has no status to give: in a drive its task is every link's
+        # behind the module ahead of it (told in its resume reply, its restart takes again on
+        # its leader's motions the steps its lost process made)
+        drive = next((a for a in self.hub.sent.values() if a.task == "drive"), None)
+        for m in heard:
+            if drive is not None and m in b.rank and m not in self.hub.sent:
+                self.hub.sent[m] = drive.model_copy(
+                    update={"to": m, "leader": b.leader_of.get(m), "rank": b.rank[m]})
+        # the step under way: the last Tick a member took (its status's step), which may be
+        # one past its last state — it answered mid-step, a follower waiting for its leader's
+        # motion — so that a link restarting too takes that step again as well
+        last_step = max(max(st.step, st.state.step) for st in with_state.values()
+                        if st.state is not None)
         gap = max((st.hub_lost_for or 0.0) for st in statuses.values())
         b.gone = {m for m in self.ids if m not in with_state}
         self.prefill = {m: st.state for m, st in with_state.items()

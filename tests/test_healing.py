@@ -492,3 +492,27 @@ def test_the_coordinator_killed_mid_drive_loses_no_motion_and_no_coupler_opens(
     assert drive["ok"], drive["reason"]
     assert drive["drive"]["max_gap"] <= calm_drive["drive"]["max_gap"]
     assert s["steps"] == calm["steps"] and s["faults"] == []
+
+
+@pytest.mark.parametrize(("seed", "link"), [(5, "m4"), (14, "m1")], ids=["tail", "head"])
+def test_the_coordinator_and_a_link_killed_in_one_step_of_a_drive_come_back_exactly(
+        tmp_path: Path, undisturbed_drive: dict, seed: int, link: str) -> None:
+    """The coordinator and a link of the driving chain killed in the same step: the link's
+    restart has no status to give the new coordinator, which tells it the task every link of
+    a drive has (behind the module ahead of it) and the step the swarm is in — the last Tick a
+    member took, which may be one past its last state (it answered mid-step); so the link takes
+    again the steps its lost process made and its place is kept for the drive begun anew.
+    (Before, the link came back with no task and the step before the swarm's: the tail was
+    left behind, 1.18 m; the head's first follower stood a step, 5.05 mm.)"""
+    report = chaos(tmp_path, "--kill", "module,coordinator", "--kills-per-trial", "2",
+                   "--restart", "on-failure", "--window", "8s,8.02s", config=DRIVE, seed=seed)
+    (trial,) = report["trials"]
+    assert sorted(k["target"] for k in trial["kills"]) == sorted(["coordinator", link])
+    assert all(k["killed"] for k in trial["kills"]), trial["reason"]
+    assert trial["outcome"] == "full", trial["reason"]
+    s, calm = summary_of(trial), undisturbed_drive
+    (drive,), (calm_drive,) = s["phases"], calm["phases"]
+    assert drive["ok"], drive["reason"]
+    assert drive["drive"]["max_gap"] <= calm_drive["drive"]["max_gap"]
+    assert s["steps"] == calm["steps"]
+    assert [(f["module"], f["kind"]) for f in s["faults"]] == [(link, "left")]
