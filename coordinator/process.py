@@ -423,6 +423,7 @@ class Coordinator:
             builder = self.scenario.builder  # (a new phase may plan anew)
             self.publish(k, builder, actions)
             if self.scenario.done:
+                self.wait_for_kept(k, t, builder, live)
                 reason = ("assembled" if self.scenario.assembled else "completed"
                           if self.scenario.ok else "fault" if builder.broken else "phase_failed")
                 break
@@ -437,6 +438,20 @@ class Coordinator:
                                 loop_wall_time=time.monotonic() - wall0)
         code = 0 if result.ok else (130 if reason == "interrupted" else 1)
         return result, code
+
+    def wait_for_kept(self, k: int, t: float, builder: ChainBuilder, live: set[str]) -> None:
+        """The scenario over, the run still waits for the modules whose place is kept (a
+        restart under way; no Tick, as while the clock holds), each until it is back or its
+        place is given up: one that comes back ends the run in it, not lost."""
+        if not self.away:
+            return
+        self.hub.event(k, "left", f"the run ends once {', '.join(sorted(self.away))} "
+                                  f"is back or given up", {"modules": sorted(self.away)})
+        while not self.stop and self.away:
+            self.hub.serve_resume(k, builder.last, builder.order)
+            self.handle_membership(k, t, builder, live)
+            self.expire(k, t, builder)
+            self.hub.bell.wait(0.01)
 
     def wait_for_leaving(self) -> None:
         """After ``done``: the hub stays until the others have left (or LEAVE_TIMEOUT)."""

@@ -516,3 +516,21 @@ def test_the_coordinator_and_a_link_killed_in_one_step_of_a_drive_come_back_exac
     assert drive["drive"]["max_gap"] <= calm_drive["drive"]["max_gap"]
     assert s["steps"] == calm["steps"]
     assert [(f["module"], f["kind"]) for f in s["faults"]] == [(link, "left")]
+
+
+def test_a_run_that_ends_while_a_module_restarts_waits_for_it(tmp_path: Path) -> None:
+    """The head killed a few steps before the last dock: the chain assembles around its body
+    while it restarts, and the run, its scenario over, waits for it (its place is kept) before
+    ``done`` — it ends in the chain, not lost. (Before, ``done`` came first: the summary listed
+    it lost, the outcome "reduced", and its restart was never made.)"""
+    seed = next(s for s in range(1000)  # the first chaos seed whose one kill picks the head
+                if int(draw_kills(s, 1, 1, 0.0, 1.0, ["module"])[0].pick * 3) == 0)
+    report = chaos(tmp_path, "--kill", "module", "--restart", "on-failure", "--window",
+                   "0.95,0.99", seed=seed)
+    (trial,) = report["trials"]
+    (kill,) = trial["kills"]
+    assert kill["killed"] and kill["target"] == "m1", (kill, trial["reason"])
+    assert trial["outcome"] == "full" and trial["restarts"] == 1, trial["reason"]
+    s = summary_of(trial)
+    assert s["lost"] == [] and s["full_chain"] and s["chain"] == ["m1", "m2", "m3"]
+    assert [(f["module"], f["kind"]) for f in s["faults"]] == [("m1", "left")]
