@@ -179,7 +179,7 @@ def check(msg: Header, b: Bounds) -> None:
         _telemetry(msg, b)
     elif isinstance(msg, Motion):
         _pose(msg.q, b, msg.module, msg.sim_time, msg)
-        for value in msg.rear:
+        for value in msg.rear or ():
             if not math.isfinite(value) or abs(value) > TELEMETRY_BOUND:
                 raise Rejected(OUT_OF_RANGE, f"{_who(msg)}: rear motion {msg.rear} not finite "
                                              f"within ±{TELEMETRY_BOUND:g}")

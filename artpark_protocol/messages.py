@@ -11,6 +11,7 @@ holding, staging, waiting, undocking, driving).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -228,6 +229,18 @@ class ModuleState(Header):
     docked_to: Id | None = None
 
 
+def chain_ahead(leader: str | None, states: Mapping[str, ModuleState]) -> list[str]:
+    """The modules ahead of a follower of ``leader`` (None: none), nearest first, all the way to
+    the head, as their last ``states`` say (a loop in them ends the walk)."""
+    ahead: list[str] = []
+    m = leader
+    while m is not None and m not in ahead:
+        ahead.append(m)
+        st = states.get(m)
+        m = st.docked_to if st is not None else None
+    return ahead
+
+
 class Tick(Header):
     """Coordinator → all: start step ``step`` at ``sim_time``.
 
@@ -288,10 +301,16 @@ class Motion(Header):
     """Module → its follower, each step while the chain drives, or while it docks towing its
     part and while it is towed (published before it moves): its
     state ``q`` at the step's start and how its rear axle moves during the step, ``rear`` =
-    [speed along the rear heading, rear heading rate] (:mod:`artpark_core.chain_model`)."""
+    [speed along the rear heading, rear heading rate] (:mod:`artpark_core.chain_model`).
+
+    ``rear`` None: the module made this step without a motion for its follower — the head of a
+    part that latched, towing no longer — so a follower waiting for one stands at once. Sent
+    the step it stops, and served from its history (``modules.chain_link``) for the steps after:
+    a follower waits for a leader that is there but late (a hung process, stalled and
+    restarted) until it hears which."""
 
     q: Annotated[list[float], Field(min_length=4, max_length=4)]
-    rear: Annotated[list[float], Field(min_length=2, max_length=2)]
+    rear: Annotated[list[float], Field(min_length=2, max_length=2)] | None
 
 
 class Telemetry(Header):

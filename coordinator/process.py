@@ -7,7 +7,8 @@ and the assembly (:mod:`coordinator.chain`, :mod:`coordinator.assembly`).
 2. Plans the chain (:mod:`coordinator.assembly`) and publishes it.
 3. Lockstep: publishes Tick k, waits until every live module has published its state of step
    k (at most ``sim.step_timeout`` wall seconds: a module still missing is a ``stalled`` fault
-   and is no longer waited for), lets :class:`~coordinator.chain.ChainBuilder` decide, publishes
+   and is no longer waited for — but a link of a moving chain behind another missing one
+   (:func:`waiting_behind`) waits for that one's motion and gets another ``step_timeout``), lets :class:`~coordinator.chain.ChainBuilder` decide, publishes
    its assignments and events, then Tick k + 1. ``sim.realtime = F > 0`` paces Tick k at
    F × wall clock. A liveliness DELETE of a module is a ``left`` fault at once; while a lost
    link of a moving chain (:func:`moving_links`) is away with its place kept, the step waits
@@ -36,6 +37,7 @@ from artpark_protocol.messages import (
     ResumeRecord,
     RunResult,
     Status,
+    chain_ahead,
     rides,
 )
 from artpark_protocol.runtime import Backoff, StopFlag
@@ -72,6 +74,15 @@ def moving_links(sent: Mapping[str, Assignment], last: Mapping[str, ModuleState]
     riding = riders(sent, last)
     return riding | {st.docked_to for m in riding
                      if (st := last.get(m)) is not None and st.docked_to is not None}
+
+
+def waiting_behind(missing: set[str], sent: Mapping[str, Assignment],
+                   last: Mapping[str, ModuleState]) -> set[str]:
+    """The ``missing`` modules (no state this step) that ride (:func:`riders`) behind another
+    missing one, by their last states: each waits for the motion of the module ahead of it."""
+    return {m for m in missing & riders(sent, last)
+            if (st := last.get(m)) is not None
+            and not missing.isdisjoint(chain_ahead(st.docked_to, last))}
 
 
 class Coordinator:
@@ -389,6 +400,7 @@ class Coordinator:
             got, self.prefill = self.prefill, {}
             self.hub.tick(k, builder.latest(k))
             deadline = time.monotonic() + sim.step_timeout
+            behind: set[str] = set()
             while not self.stop:
                 self.hub.drain_states(k, got, builder.last)
                 self.hub.serve_resume(k, builder.last, builder.order)
@@ -403,11 +415,18 @@ class Coordinator:
                 elif live.issubset(got) and back.issubset(got):
                     break
                 if time.monotonic() > deadline:
-                    for m in sorted(live - set(got)):
+                    missing = live - set(got)
+                    # the links waiting for the motion of one ahead of them get another
+                    # step_timeout, once: it is stalled (killed, and maybe restarted) first
+                    behind = (set() if behind else
+                              waiting_behind(missing, self.hub.sent, builder.last))
+                    for m in sorted(missing - behind):
                         live.discard(m)
                         self.gone(k, t, builder, m, "stalled",
                                   f"{m} sent no state for step {k} within {sim.step_timeout} s")
-                    break
+                    if not behind:
+                        break
+                    deadline = time.monotonic() + sim.step_timeout
                 backoff.wait()
             backoff.reset()
             if self.stop:

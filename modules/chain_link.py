@@ -22,6 +22,13 @@ again only when it is back (it declares its token then). Meanwhile the modules b
 for its motion — not the usual quarter of ``sim.step_timeout``, but as long as a module ahead
 of them in the chain is away and may still come back (:class:`Presence`, from the members'
 liveliness tokens), and the coordinator holds the clock for it: so no link opens.
+
+A leader that is there but late — a hung process, whose token stays — is waited for too, up to
+:data:`LATE_HOLD` × ``sim.step_timeout``: the coordinator declares it stalled after
+``step_timeout`` (and stalls no module waiting behind it), its supervisor kills it, and from
+then on it is away and its restart is waited for as above. A leader that makes a step without
+a motion says so (a :class:`~artpark_protocol.messages.Motion` without ``rear``: published the
+step it stops towing, served from its history after), so a follower stands then at once.
 """
 
 from __future__ import annotations
@@ -46,24 +53,35 @@ HISTORY_TIMEOUT = 2.0
 """[wall s] how long a restarted follower waits for its leader's history."""
 ASK_TIMEOUT = 0.2
 """[wall s] how long a follower waiting for a late motion waits for its leader's history."""
+LATE_HOLD = 1.5
+"""A follower waits for the motion of a leader that is there at most this × ``step_timeout``
+(the coordinator stalls a hung one after ``step_timeout``, and it is killed)."""
 
 
 class MotionHistory:
     """A module's own last :data:`HISTORY` motion payloads, served on ``module/<id>/history``
-    to whoever asks (the access-control list lets only modules ask; a restarted follower does):
-    one reply per motion. The queries wait in a ring (a flood of them pushes out the oldest,
-    never blocks zenoh's thread) until :meth:`serve`, called in the main loop."""
+    to whoever asks (the access-control list lets only modules ask; a restarted follower and a
+    follower whose leader's motion is late do): one reply per motion, and one for the last step
+    it made without a motion (:meth:`still`: a Motion whose ``rear`` is None). The queries wait
+    in a ring (a flood of them pushes out the oldest, never blocks zenoh's thread) until
+    :meth:`serve`, called in the main loop."""
 
     def __init__(self, session: Any, keys: KeySpace, module_id: str) -> None:
         import zenoh
 
         self.key = keys.history(module_id)
         self._kept: deque[bytes] = deque(maxlen=HISTORY)
+        self._still: Callable[[], bytes] | None = None
         self._queries = session.declare_queryable(self.key, zenoh.handlers.RingChannel(16))
 
     def keep(self, payload: bytes) -> None:
         """One more motion as published (its encoded payload)."""
         self._kept.append(payload)
+
+    def still(self, payload: Callable[[], bytes]) -> None:
+        """The module made its latest step without a motion; ``payload()`` encodes the Motion
+        that says so (called only when someone asks: most steps of most modules are such)."""
+        self._still = payload
 
     def serve(self) -> None:
         """Answer the queries waiting."""
@@ -71,6 +89,8 @@ class MotionHistory:
             with query:
                 for payload in self._kept:
                     query.reply(self.key, payload)
+                if self._still is not None:
+                    query.reply(self.key, self._still())
 
 
 def leader_motions(session: Any, keys: KeySpace, leader: str, bounds: Bounds,
@@ -201,8 +221,9 @@ class ChainFollower:
              held: Callable[[], bool] = lambda: False,
              idle: Callable[[], None] = lambda: None) -> Motion | None:
         """The leader's motion of ``step``, waited for up to ``timeout`` wall seconds — and
-        beyond while ``held()`` (a module ahead is away and may come back) — calling ``idle()``
-        between polls (None: none came, or stopped).
+        beyond while ``held()`` (a module ahead is away and may come back, or the leader is
+        there but late) — calling ``idle()`` between polls (None: none came, or stopped; its
+        ``rear`` None: the leader made the step without one).
 
         One that is late is asked of the leader's history too, every quarter of ``timeout``:
         a motion published as the hub went down is lost with it, and the leader, which has

@@ -81,15 +81,3 @@ def train_behind(me: str, states: Mapping[str, ModuleState]) -> set[str]:
             train.add(m)
             todo.extend(behind.get(m, ()))
     return train
-
-
-def chain_ahead(leader: str | None, states: Mapping[str, ModuleState]) -> list[str]:
-    """The modules ahead of a follower of ``leader`` (None: none), nearest first, all the way to
-    the head, as their last ``states`` say (a loop in them ends the walk)."""
-    ahead: list[str] = []
-    m = leader
-    while m is not None and m not in ahead:
-        ahead.append(m)
-        st = states.get(m)
-        m = st.docked_to if st is not None else None
-    return ahead

@@ -61,13 +61,14 @@ from artpark_protocol.messages import (
     Status,
     Telemetry,
     Tick,
+    chain_ahead,
     encode,
     kind_of,
 )
 from artpark_protocol.runtime import Backoff, Doorbell, DropCounter, StopFlag
 from artpark_protocol.transport import join_swarm
-from modules.chain_link import ChainFollower, MotionHistory, Presence, leader_lead
-from modules.leader_state import StateCache, chain_ahead, train_behind
+from modules.chain_link import LATE_HOLD, ChainFollower, MotionHistory, Presence, leader_lead
+from modules.leader_state import StateCache, train_behind
 from modules.robot import RobotSide
 from modules.sensors import Readings
 from modules.world import WorldSide
@@ -124,10 +125,24 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                                        sim_time=step * config.sim.control_period, kind=kind,
                                        text=text, data=data or {})))
 
-        def put_motion(m: Motion) -> None:
-            payload = encode(m)
-            pub_motion.put(payload)
-            history.keep(payload)
+        moved = False
+        """its last step sent a motion (so the next one without says so)"""
+
+        def motion_of(k: int, q: list[float], rear: list[float] | None) -> bytes:
+            return encode(Motion(swarm=swarm, module=module_id, step=k,
+                                 sim_time=k * config.sim.control_period, q=q, rear=rear))
+
+        def put_motion(k: int, q: list[float], rear: list[float] | None) -> None:
+            """Step ``k``'s motion from ``q``, sent; ``rear`` None (none for its follower):
+            sent the step it stops moving, served from its history after."""
+            nonlocal moved
+            if rear is not None or moved:
+                payload = motion_of(k, q, rear)
+                pub_motion.put(payload)
+                history.keep(payload)
+            else:
+                history.still(lambda: motion_of(k, q, None))
+            moved = rear is not None
 
         def dropped(key: str, exc: ValueError) -> None:
             """Count a rejected message; the first of each kind is logged and announced."""
@@ -226,9 +241,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                     upto = min(upto, max(lead, default=st.step - 1))
                 for k, q, motion in catch_up(world, robot, lead, st.step, upto):
                     t = k * config.sim.control_period
-                    if motion is not None:
-                        put_motion(Motion(swarm=swarm, module=module_id, step=k, sim_time=t,
-                                          q=q, rear=motion))
+                    put_motion(k, q, motion)
                     if k > st.step:  # (the state of its last step the coordinator has)
                         last_state = ModuleState(
                             swarm=swarm, module=module_id, step=k, sim_time=t, q=q,
@@ -319,21 +332,26 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                 moves = ("driving",) if driving else ("docking", "driving")
                 if first or (lead_state is not None and lead_state.phase in moves):
                     ahead = chain_ahead(robot.docked_to, cache.newest)
+                    late = time.monotonic() + LATE_HOLD * config.sim.step_timeout
+
+                    def held(ahead: list[str] = ahead, late: float = late) -> bool:
+                        return presence.away_ahead(ahead) or (
+                            ahead[0] in presence.present and time.monotonic() < late)
+
                     motion = follows.wait(k, config.sim.step_timeout / 4, stop, dropped,
-                                          held=lambda ahead=ahead: presence.away_ahead(ahead),
-                                          idle=serve_status)
+                                          held=held, idle=serve_status)
                     if motion is None:
                         log.warning("[%d] no motion from %s within %g s: standing", k,
                                     robot.docked_to, config.sim.step_timeout / 4)
-                    else:
+                    elif motion.rear is not None:
                         beta = world.coupler_angle(np.asarray(motion.q, dtype=float))
                         truth.coupler_angle = beta
                         readings = replace(readings, coupler_angle=beta,
                                            leader_rear=(motion.rear[0], motion.rear[1]))
             u, view = robot.step(readings)
-            if (driving or robot.towing) and robot.rear is not None:
-                put_motion(Motion(swarm=swarm, module=module_id, step=k, sim_time=t,
-                                  q=[float(x) for x in q], rear=[float(x) for x in robot.rear]))
+            put_motion(k, [float(x) for x in q],
+                       [float(x) for x in robot.rear]
+                       if (driving or robot.towing) and robot.rear is not None else None)
             for note in robot.take_notes():
                 log.info("[%d] %s", k, note)
             if robot.phase == "docked" and docked_since is None:
@@ -367,6 +385,8 @@ def catch_up(world: WorldSide, robot: RobotSide, lead: dict[int, Motion] | None,
     publishes what the lost process may not have."""
     for k in range(first, last + 1):
         motion = None if lead is None else lead.get(k)
+        if motion is not None and motion.rear is None:
+            motion = None  # (its leader made this step without one)
         q = world.q.copy()
         readings = Readings(phi=float(q[3]))
         if lead is None:
