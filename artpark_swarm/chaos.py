@@ -6,7 +6,11 @@ Each trial is one ``artpark-swarm up CONFIG --json`` child process (the very cod
 ``--restart``, default the config's own). While it runs, the bench watches the swarm's bus
 and, at sim times drawn for the trial, SIGKILLs one process of the chosen kinds (``module``,
 ``coordinator``, ``recorder``) — only that pid, and only after checking from
-``/proc/<pid>/cmdline`` that it is a process of this trial's run folder.
+``/proc/<pid>/cmdline`` that it is a process of this trial's run folder. ``--hang`` sends
+SIGSTOP instead, to modules only: the process hangs with its connections and its liveliness
+token open, as a deadlocked one does — the coordinator finds it silent after
+``sim.step_timeout`` (``stalled``), the launcher kills it, and with ``--restart on-failure``
+starts it again.
 
 **Sim time** comes from the bus: a second zenoh session with the launcher's credentials
 (``trial-NN/secrets/launcher.cred``; the hub's ACL lets the launcher subscribe to the whole
@@ -119,6 +123,9 @@ def configure(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kills-per-trial", type=positive_int, default=1, metavar="N",
                         dest="kills_per_trial",
                         help=f"SIGKILLs per trial, at most {MAX_KILLS} (default 1)")
+    parser.add_argument("--hang", action="store_true",
+                        help="SIGSTOP instead of SIGKILL: the module hangs with its "
+                             "connections open, as a deadlocked process does (modules only)")
     parser.add_argument("--restart", choices=RESTART_CHOICES, default=None,
                         help="the trials' supervision.restart (default: the config's)")
     parser.add_argument("--window", default=DEFAULT_WINDOW, metavar="LO,HI",
@@ -210,6 +217,8 @@ class Options:
     window: Window
     restart: str
     out: Path
+    hang: bool = False
+    """SIGSTOP, not SIGKILL"""
 
 
 def validate(args: argparse.Namespace) -> Options:
@@ -218,6 +227,10 @@ def validate(args: argparse.Namespace) -> Options:
     from artpark_protocol.config import load_config
 
     kinds = parse_kinds(args.kill)
+    if args.hang and kinds != ["module"]:
+        raise UserError(f"--hang: only modules can be hung (--kill module), not "
+                        f"{', '.join(k for k in kinds if k != 'module')}: a hung coordinator "
+                        f"or recorder is not detected")
     window = parse_window(args.window)
     if args.trials > MAX_TRIALS:
         raise UserError(f"--trials: at most {MAX_TRIALS}, got {args.trials}")
@@ -237,7 +250,8 @@ def validate(args: argparse.Namespace) -> Options:
     taken = sorted(p.name for p in out.glob("trial-*"))
     if taken:  # an earlier bench's run.json or recording.1.rrd would be taken for this one's
         raise UserError(f"--out {out}: holds {taken[0]} of an earlier run; give another folder")
-    return Options(config, Path(args.config), kinds, window, restart, out.resolve())
+    return Options(config, Path(args.config), kinds, window, restart, out.resolve(),
+                   hang=args.hang)
 
 
 # -- the draws --------------------------------------------------------------------------------
@@ -581,10 +595,10 @@ def trial_config(config: SwarmConfig, restart: str) -> SwarmConfig:
 
 def run_trial(index: int, config: SwarmConfig, restart: str, out: Path,
               plan: list[PlannedKill], kinds: list[str], *, timeout: float,
-              rtf: float | None = None,
+              rtf: float | None = None, hang: bool = False,
               on_status: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """One trial: ``up`` in ``out/trial-NN``, the kills of ``plan``; its report (also written
-    to ``trial-NN/chaos.json``)."""
+    """One trial: ``up`` in ``out/trial-NN``, the kills of ``plan`` (``hang``: SIGSTOPs); its
+    report (also written to ``trial-NN/chaos.json``)."""
     folder = out / f"trial-{index:02d}"
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -619,7 +633,8 @@ def run_trial(index: int, config: SwarmConfig, restart: str, out: Path,
             if pending and watch.source is not None and (
                     watch.sim_time >= pending[0].sim_time or watch.done):
                 killed = {k["pid"] for k in kills if k["killed"]}
-                kills.append(execute_kill(pending.pop(0), folder, kinds, watch, killed))
+                kills.append(execute_kill(pending.pop(0), folder, kinds, watch, killed,
+                                          hang=hang))
             if on_status is not None and now >= next_status:
                 next_status = now + 0.1
                 on_status(_status(watch, kills, len(plan)))
@@ -644,9 +659,10 @@ def run_trial(index: int, config: SwarmConfig, restart: str, out: Path,
 
 
 def execute_kill(pk: PlannedKill, folder: Path, kinds: list[str], watch: Watch,
-                 killed: set[int] | None = None) -> dict[str, Any]:
-    """SIGKILL the target of ``pk`` (chosen from the current ``run.json``, never one of the pids
-    ``killed`` before: a process may take a moment to die); the kill's record."""
+                 killed: set[int] | None = None, hang: bool = False) -> dict[str, Any]:
+    """SIGKILL (``hang``: SIGSTOP) the target of ``pk`` (chosen from the current ``run.json``,
+    never one of the pids ``killed`` before: a process may take a moment to die, and a hung one
+    lives on until its launcher kills it); the kill's record."""
     killed = killed or set()
     rec: dict[str, Any] = {"planned_sim_time": round(pk.sim_time, 3), "kind": pk.kind,
                            "target": None, "role": None, "pid": None,
@@ -663,7 +679,7 @@ def execute_kill(pk: PlannedKill, folder: Path, kinds: list[str], watch: Watch,
     rec.update(target=target["name"], role=target["role"], pid=target["pid"])
     rec["wall_time"] = time.time()
     try:
-        os.kill(target["pid"], signal.SIGKILL)
+        os.kill(target["pid"], signal.SIGSTOP if hang else signal.SIGKILL)
         rec["killed"] = True
     except ProcessLookupError:
         rec["note"] = "already gone"
@@ -914,7 +930,8 @@ def run(args: argparse.Namespace) -> int:
                     label: str) -> dict[str, Any]:
                 bar.update(task, description=label, last="starting")
                 r = run_trial(index, config, opts.restart, opts.out, plan, opts.kinds,
-                              timeout=args.trial_timeout, rtf=rtf, on_status=status)
+                              timeout=args.trial_timeout, rtf=rtf, hang=opts.hang,
+                              on_status=status)
                 bad = up_failed_on_input(r)
                 if bad is not None:
                     raise UserError(f"trial {index}: artpark-swarm up exited with code 2: "
@@ -945,11 +962,13 @@ def run(args: argparse.Namespace) -> int:
     report = {
         "config": str(opts.config_path), "swarm": config.swarm, "seed": args.seed,
         "kill": opts.kinds, "kills_per_trial": args.kills_per_trial, "restart": opts.restart,
+        "signal": "SIGSTOP" if opts.hang else "SIGKILL",
         "window": {**opts.window.to_dict(), "sim_lo": round(lo, 3), "sim_hi": round(hi, 3)},
         "out": str(opts.out), "wall_seconds": round(wall, 1),
         "reference": reference, "trials": trials, "total": total(trials),
     }
-    title = (f"chaos: {opts.config_path}, {args.trials} trial(s), kill {','.join(opts.kinds)} "
+    verb = "hang" if opts.hang else "kill"
+    title = (f"chaos: {opts.config_path}, {args.trials} trial(s), {verb} {','.join(opts.kinds)} "
              f"x{args.kills_per_trial} in {lo:.2f}-{hi:.2f} s sim, restart {opts.restart}, "
              f"seed {args.seed}, {wall:.0f} s")
     tab = table(report, title)

@@ -8,8 +8,9 @@ and the assembly (:mod:`coordinator.chain`, :mod:`coordinator.assembly`).
 3. Lockstep: publishes Tick k, waits until every live module has published its state of step
    k (at most ``sim.step_timeout`` wall seconds: a module still missing is a ``stalled`` fault
    and is no longer waited for — but a link of a moving chain behind another missing one
-   (:func:`waiting_behind`) waits for that one's motion and gets another ``step_timeout``), lets :class:`~coordinator.chain.ChainBuilder` decide, publishes
-   its assignments and events, then Tick k + 1. ``sim.realtime = F > 0`` paces Tick k at
+   (:func:`waiting_behind`) waits for that one's motion and gets another ``step_timeout``),
+   lets :class:`~coordinator.chain.ChainBuilder` decide, publishes its assignments and events,
+   then Tick k + 1. ``sim.realtime = F > 0`` paces Tick k at
    F × wall clock. A liveliness DELETE of a module is a ``left`` fault at once; while a lost
    link of a moving chain (:func:`moving_links`) is away with its place kept, the step waits
    for it — the modules behind it wait for its motion, and its restart sends its state of the
