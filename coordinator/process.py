@@ -425,7 +425,10 @@ class Coordinator:
                         live.discard(m)
                         self.gone(k, t, builder, m, "stalled",
                                   f"{m} sent no state for step {k} within {sim.step_timeout} s")
-                    if not behind:
+                    # a link stalled with its place kept is waited for as a killed one is: its
+                    # restart sends the state of this step (else its state stays its last one
+                    # in this step's record, a step behind the chain)
+                    if not behind and not self.riders_away(builder):
                         break
                     deadline = time.monotonic() + sim.step_timeout
                 backoff.wait()
