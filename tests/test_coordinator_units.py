@@ -700,3 +700,31 @@ def test_the_links_of_a_moving_chain_are_its_riders_and_whom_they_ride_behind():
             "m9": st("m9", None), "m10": st("m10", "m9")}
     assert moving_links(sent, last) == {"m1", "m2", "m5", "m6"}
     assert moving_links({}, last) == set() and moving_links(sent, {}) == {"m1", "m2"}
+
+
+def test_only_the_frontmost_silent_link_of_a_moving_chain_is_stalled():
+    """A chain m1 ← m2 ← m3 ← m4 drives: m2 hangs, so m3 and m4 wait for its motion — they are
+    waiting behind it and are not stalled with it; m1 and m2 are not (nothing silent ahead of
+    them). A module docked but not riding (m6 behind a standing m5) waits for no motion."""
+    from artpark_protocol.messages import Assignment
+    from coordinator.process import waiting_behind
+
+    def a(m: str, task: str, leader: str | None = None) -> Assignment:
+        return Assignment(swarm="s", module="coordinator", step=3, sim_time=0.15, to=m,
+                          task=task, leader=leader, drive=0 if task == "drive" else None)
+
+    def st(m: str, docked_to: str | None) -> ModuleState:
+        return ModuleState(swarm="s", module=m, step=3, sim_time=0.15, q=[0.0] * 4,
+                           phase="docked" if docked_to else "driving", docked_to=docked_to)
+
+    chain = ["m1", "m2", "m3", "m4"]
+    sent = {m: a(m, "drive", None if i == 0 else chain[i - 1]) for i, m in enumerate(chain)}
+    sent |= {"m5": a("m5", "hold"), "m6": a("m6", "idle")}
+    last = {m: st(m, None if i == 0 else chain[i - 1]) for i, m in enumerate(chain)}
+    last |= {"m5": st("m5", None), "m6": st("m6", "m5")}
+    assert waiting_behind({"m2", "m3", "m4"}, sent, last) == {"m3", "m4"}
+    assert waiting_behind({"m1", "m2", "m3", "m4"}, sent, last) == {"m2", "m3", "m4"}
+    assert waiting_behind({"m4"}, sent, last) == set()  # the tail alone: stalled
+    assert waiting_behind({"m2", "m4"}, sent, last) == {"m4"}  # m3 stepped: m4 waits on m2
+    assert waiting_behind({"m5", "m6"}, sent, last) == set()
+    assert waiting_behind({"m3"}, sent, {}) == set()  # no state of it: nothing known ahead

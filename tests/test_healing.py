@@ -442,6 +442,31 @@ def test_a_link_killed_mid_drive_comes_back_where_it_was_and_no_coupler_opens(
     assert [(f["module"], f["kind"]) for f in s["faults"]] == [(kill["target"], "left")]
 
 
+@pytest.mark.parametrize("link", [1, 3], ids=["middle", "tail"])
+def test_a_hung_link_mid_drive_is_stalled_killed_and_comes_back_where_it_was(
+        tmp_path: Path, link: int, undisturbed_drive: dict) -> None:
+    """A link of a driving chain hangs (SIGSTOP: its connections and its token stay): the
+    modules behind it wait for its motion while it is there, the coordinator stalls it alone
+    after ``step_timeout`` — not the links waiting behind it — and waits in that step for its
+    restart, the launcher kills and restarts it, and it takes again the steps it missed: the
+    drive is the undisturbed one. (Before, its followers stood after a quarter of
+    ``step_timeout`` and the step ended without it: a coupler 5.0–5.1 mm apart, 10 of 10.)"""
+    seed = next(s for s in range(1000)
+                if int(draw_kills(s, 1, 1, 0.0, 1.0, ["module"])[0].pick * 4) == link)
+    report = chaos(tmp_path, "--kill", "module", "--hang", "--restart", "on-failure",
+                   "--window", "4s,16s", config=DRIVE, seed=seed)
+    assert report["signal"] == "SIGSTOP"
+    (trial,) = report["trials"]
+    (kill,) = trial["kills"]
+    assert kill["killed"] and kill["target"] == f"m{link + 1}", (kill, trial["reason"])
+    assert trial["outcome"] == "full" and trial["restarts"] == 1
+    s, calm = summary_of(trial), undisturbed_drive
+    (drive,), (calm_drive,) = s["phases"], calm["phases"]
+    assert drive["ok"], drive["reason"]
+    assert drive["drive"] == calm_drive["drive"] and s["steps"] == calm["steps"]
+    assert [(f["module"], f["kind"]) for f in s["faults"]] == [(kill["target"], "stalled")]
+
+
 def kill_targets(seed: int, kills: int, modules: list[str]) -> list[str]:
     """The modules a chaos trial (trial 1 of ``seed``, ``kills`` kills of modules at one step)
     hits, in kill order: each among the ones still alive (:func:`choose_target`)."""

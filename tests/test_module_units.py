@@ -840,3 +840,83 @@ def test_a_restarted_follower_waits_for_its_leader_lost_with_it_and_for_its_next
                                   0.2, StopFlag())
         assert not there and lead == {} and time.monotonic() - t0 >= 0.5
     assert drops == []
+
+
+def test_a_follower_waits_for_a_leader_there_but_late_and_stands_at_once_when_it_says_none():
+    """Real zenoh on loopback. A leader whose token is there but whose motion is late (a hung
+    process, not yet killed) is waited for beyond the follower's usual time, its motion taken
+    when it comes (0.6 s late, the usual time 0.2 s). A leader that made its step without a
+    motion says so in its history (a Motion without ``rear``): the follower hears it at its
+    first ask, well before its usual time is over, and stands. Without the hold, the late
+    motion is given up after the usual time."""
+    import threading
+    import time
+
+    from artpark_protocol.messages import Motion, encode
+    from artpark_protocol.runtime import Doorbell, StopFlag
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import ChainFollower, MotionHistory, Presence
+
+    c, bounds, keys, z = _row_on_loopback(2)
+    drops: list[str] = []
+
+    def dropped(key: str, exc: ValueError) -> None:
+        drops.append(key)
+
+    with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
+        presence = Presence(follower, keys, rejoin_timeout=0.0)
+        links = ChainFollower(follower, keys, bounds, Doorbell(),
+                              StateCache(c.module_ids, me="m2"))
+        links.follow("m1")
+        history = MotionHistory(leader, keys, "m1")
+        token = leader.liveliness().declare_token(keys.alive("m1"))
+        pub = leader.declare_publisher(keys.motion("m1"))
+        assert presence.wait_present("m1", 5.0, StopFlag())
+        done, sent = threading.Event(), threading.Event()
+
+        def leader_loop(late_step: int, late: float) -> None:
+            t0 = time.monotonic()
+            while not done.wait(0.01):
+                history.serve()
+                if not sent.is_set() and time.monotonic() - t0 > late:
+                    pub.put(_motion_at_start(c, "m1", late_step))
+                    sent.set()
+
+        def there_but_late() -> bool:
+            return "m1" in presence.present and time.monotonic() < until
+
+        server = threading.Thread(target=leader_loop, args=(5, 0.6), daemon=True)
+        server.start()
+        try:
+            until = time.monotonic() + 3.0
+            t0 = time.monotonic()
+            motion = links.wait(5, 0.2, StopFlag(), dropped, held=there_but_late)
+            waited = time.monotonic() - t0
+        finally:
+            done.set()
+            server.join()
+        assert motion is not None and motion.step == 5 and motion.rear == [0.1, 0.0]
+        assert 0.55 <= waited < 2.0
+
+        q = [float(x) for x in c.module("m1").q0()]
+        history.still(lambda: encode(Motion(swarm="s", module="m1", step=6, sim_time=0.3,
+                                            q=q, rear=None)))
+        done.clear()
+        server = threading.Thread(target=leader_loop, args=(99, 1e9), daemon=True)
+        server.start()
+        try:
+            until = time.monotonic() + 3.0
+            t0 = time.monotonic()
+            motion = links.wait(6, 0.4, StopFlag(), dropped, held=there_but_late)
+            waited = time.monotonic() - t0
+        finally:
+            done.set()
+            server.join()
+        assert motion is not None and motion.step == 6 and motion.rear is None
+        assert waited < 0.4  # asked at a quarter of the usual time, not waited out
+
+        t0 = time.monotonic()
+        assert links.wait(7, 0.2, StopFlag(), dropped) is None  # no hold: given up
+        assert 0.2 <= time.monotonic() - t0 < 1.5
+        token.undeclare()
+    assert drops == []
