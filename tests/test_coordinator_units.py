@@ -13,7 +13,7 @@ from artpark_core.kinematics import docking_target, rear_heading, slot_poses, st
 from artpark_core.robot import RobotParams
 from artpark_protocol.checks import Bounds
 from artpark_protocol.config import StagingSettings, SwarmConfig
-from artpark_protocol.messages import ModuleState, Rejected
+from artpark_protocol.messages import Assignment, ModuleState, Rejected
 from coordinator.assembly import (
     ROUTE_CLEAR,
     ROUTE_PAST,
@@ -676,20 +676,25 @@ def test_a_follower_whose_way_runs_along_the_chain_is_routed_round_it(j):
         assert routed > 10 and straight > 10  # the sweep has both kinds
 
 
+def _assigned(m: str, task: str, leader: str | None = None) -> Assignment:
+    """The coordinator's assignment of ``task`` to ``m`` at step 3."""
+    return Assignment(swarm="s", module="coordinator", step=3, sim_time=0.15, to=m, task=task,
+                      leader=leader, drive=0 if task == "drive" else None)
+
+
+def _state_docked_to(m: str, docked_to: str | None) -> ModuleState:
+    """``m``'s state of step 3, docked to ``docked_to`` (None: docking)."""
+    return ModuleState(swarm="s", module=m, step=3, sim_time=0.15, q=[0.0] * 4,
+                       phase="docked" if docked_to else "docking", docked_to=docked_to)
+
+
 def test_the_links_of_a_moving_chain_are_its_riders_and_whom_they_ride_behind():
     """Whom the step waits for when lost: every module of a driving chain (head and
     followers), a towed follower and the part's head it rides behind — not a module docking on
     its own, a towed module not docked, nor a docked one standing."""
-    from artpark_protocol.messages import Assignment
     from coordinator.process import moving_links
 
-    def a(m: str, task: str, leader: str | None = None) -> Assignment:
-        return Assignment(swarm="s", module="coordinator", step=3, sim_time=0.15, to=m,
-                          task=task, leader=leader, drive=0 if task == "drive" else None)
-
-    def st(m: str, docked_to: str | None) -> ModuleState:
-        return ModuleState(swarm="s", module=m, step=3, sim_time=0.15, q=[0.0] * 4,
-                           phase="docked" if docked_to else "docking", docked_to=docked_to)
+    a, st = _assigned, _state_docked_to
 
     sent = {"m1": a("m1", "drive"), "m2": a("m2", "drive", "m1"),  # a chain drives
             "m5": a("m5", "dock", "m4"), "m6": a("m6", "follow", "m5"),  # a part docks, towing
@@ -706,16 +711,9 @@ def test_only_the_frontmost_silent_link_of_a_moving_chain_is_stalled():
     """A chain m1 ← m2 ← m3 ← m4 drives: m2 hangs, so m3 and m4 wait for its motion — they are
     waiting behind it and are not stalled with it; m1 and m2 are not (nothing silent ahead of
     them). A module docked but not riding (m6 behind a standing m5) waits for no motion."""
-    from artpark_protocol.messages import Assignment
     from coordinator.process import waiting_behind
 
-    def a(m: str, task: str, leader: str | None = None) -> Assignment:
-        return Assignment(swarm="s", module="coordinator", step=3, sim_time=0.15, to=m,
-                          task=task, leader=leader, drive=0 if task == "drive" else None)
-
-    def st(m: str, docked_to: str | None) -> ModuleState:
-        return ModuleState(swarm="s", module=m, step=3, sim_time=0.15, q=[0.0] * 4,
-                           phase="docked" if docked_to else "driving", docked_to=docked_to)
+    a, st = _assigned, _state_docked_to
 
     chain = ["m1", "m2", "m3", "m4"]
     sent = {m: a(m, "drive", None if i == 0 else chain[i - 1]) for i, m in enumerate(chain)}

@@ -509,6 +509,13 @@ def test_a_staging_module_passes_its_via_points_in_order_then_waits_at_its_pose(
 
 
 
+class Dropped(list[str]):
+    """The keys of the messages a callee dropped: its ``dropped(key, exc)`` callback."""
+
+    def __call__(self, key: str, exc: ValueError) -> None:
+        self.append(key)
+
+
 def _row_on_loopback(n: int) -> tuple[SwarmConfig, checks.Bounds, KeySpace, ZenohSettings]:
     """A run of ``n`` modules m1, m2, … in a row 1 m apart, its bounds and key space, and zenoh
     settings on a free loopback port."""
@@ -547,7 +554,7 @@ def test_a_follower_wakes_for_and_keeps_its_leaders_motion_only():
     def motion(m: str, step: int) -> bytes:
         return _motion_at_start(c, m, step)
 
-    drops: list[str] = []
+    drops = Dropped()
     with open_session(z, hub=True) as hub, open_session(z) as client:
         bell = Doorbell()
         follower = ChainFollower(hub, keys, bounds, bell, StateCache(c.module_ids, me="m2"))
@@ -557,18 +564,18 @@ def test_a_follower_wakes_for_and_keeps_its_leaders_motion_only():
         while not bell.wait(0.05):  # until the client knows of the hub's subscriptions
             assert time.monotonic() < deadline, "no ring within 10 s"
             pubs["m1"].put(motion("m1", 1))
-        got = follower.wait(1, 5.0, StopFlag(), lambda key, exc: drops.append(key))
+        got = follower.wait(1, 5.0, StopFlag(), drops)
         assert got is not None and got.module == "m1" and got.step == 1
-        follower.drain(lambda key, exc: drops.append(key))
+        follower.drain(drops)
         bell.wait(0.0)
         for step in (2, 3, 4):
             pubs["m2"].put(motion("m2", step))  # another module's: no ring, not kept
         assert not bell.wait(0.5)
         pubs["m1"].put(motion("m1", 5))
         assert bell.wait(5.0)
-        got = follower.wait(5, 5.0, StopFlag(), lambda key, exc: drops.append(key))
+        got = follower.wait(5, 5.0, StopFlag(), drops)
         assert got is not None and got.module == "m1"
-        assert follower.wait(3, 0.2, StopFlag(), lambda key, exc: drops.append(key)) is None
+        assert follower.wait(3, 0.2, StopFlag(), drops) is None
         follower.follow(None)
         bell.wait(0.0)
         pubs["m1"].put(motion("m1", 6))
@@ -725,10 +732,7 @@ def test_a_restarted_follower_gets_its_leaders_last_motions_and_waits_while_it_i
     from modules.chain_link import HISTORY, ChainFollower, MotionHistory, Presence, leader_motions
 
     c, bounds, keys, z = _row_on_loopback(3)
-    drops: list[str] = []
-
-    def dropped(key: str, exc: ValueError) -> None:
-        drops.append(key)
+    dropped = Dropped()
 
     with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
         history = MotionHistory(leader, keys, "m1")
@@ -777,7 +781,7 @@ def test_a_restarted_follower_gets_its_leaders_last_motions_and_waits_while_it_i
         sender.join()
         server.join()
         token.undeclare()
-    assert drops == []
+    assert dropped == []
 
 
 def test_a_restarted_follower_waits_for_its_leader_lost_with_it_and_for_its_next_motions():
@@ -794,10 +798,7 @@ def test_a_restarted_follower_waits_for_its_leader_lost_with_it_and_for_its_next
     from modules.chain_link import ChainFollower, MotionHistory, Presence, leader_lead
 
     c, bounds, keys, z = _row_on_loopback(3)
-    drops: list[str] = []
-
-    def dropped(key: str, exc: ValueError) -> None:
-        drops.append(key)
+    dropped = Dropped()
 
     with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
         presence = Presence(follower, keys, rejoin_timeout=20.0)
@@ -839,7 +840,7 @@ def test_a_restarted_follower_waits_for_its_leader_lost_with_it_and_for_its_next
         lead, there = leader_lead(follower, keys, links, gone, "m3", 10, 12, bounds, dropped,
                                   0.2, StopFlag())
         assert not there and lead == {} and time.monotonic() - t0 >= 0.5
-    assert drops == []
+    assert dropped == []
 
 
 def test_a_follower_waits_for_a_leader_there_but_late_and_stands_at_once_when_it_says_none():
@@ -858,10 +859,7 @@ def test_a_follower_waits_for_a_leader_there_but_late_and_stands_at_once_when_it
     from modules.chain_link import ChainFollower, MotionHistory, Presence
 
     c, bounds, keys, z = _row_on_loopback(2)
-    drops: list[str] = []
-
-    def dropped(key: str, exc: ValueError) -> None:
-        drops.append(key)
+    dropped = Dropped()
 
     with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
         presence = Presence(follower, keys, rejoin_timeout=0.0)
@@ -882,36 +880,32 @@ def test_a_follower_waits_for_a_leader_there_but_late_and_stands_at_once_when_it
                     pub.put(_motion_at_start(c, "m1", late_step))
                     sent.set()
 
-        def there_but_late() -> bool:
-            return "m1" in presence.present and time.monotonic() < until
-
-        server = threading.Thread(target=leader_loop, args=(5, 0.6), daemon=True)
-        server.start()
-        try:
+        def wait_served(step: int, timeout: float, late_step: int, late: float
+                        ) -> tuple[Motion | None, float]:
+            """The follower's wait for ``step``, held while m1 is there (up to 3 s), the
+            leader serving its history meanwhile and sending ``late_step``'s motion ``late``
+            s after the start; → (what it got, the wall seconds it waited)."""
             until = time.monotonic() + 3.0
-            t0 = time.monotonic()
-            motion = links.wait(5, 0.2, StopFlag(), dropped, held=there_but_late)
-            waited = time.monotonic() - t0
-        finally:
-            done.set()
-            server.join()
+            done.clear()
+            server = threading.Thread(target=leader_loop, args=(late_step, late), daemon=True)
+            server.start()
+            try:
+                t0 = time.monotonic()
+                got = links.wait(step, timeout, StopFlag(), dropped, held=lambda: (
+                    "m1" in presence.present and time.monotonic() < until))
+                return got, time.monotonic() - t0
+            finally:
+                done.set()
+                server.join()
+
+        motion, waited = wait_served(5, 0.2, 5, 0.6)
         assert motion is not None and motion.step == 5 and motion.rear == [0.1, 0.0]
         assert 0.55 <= waited < 2.0
 
         q = [float(x) for x in c.module("m1").q0()]
         history.still(lambda: encode(Motion(swarm="s", module="m1", step=6, sim_time=0.3,
                                             q=q, rear=None)))
-        done.clear()
-        server = threading.Thread(target=leader_loop, args=(99, 1e9), daemon=True)
-        server.start()
-        try:
-            until = time.monotonic() + 3.0
-            t0 = time.monotonic()
-            motion = links.wait(6, 0.4, StopFlag(), dropped, held=there_but_late)
-            waited = time.monotonic() - t0
-        finally:
-            done.set()
-            server.join()
+        motion, waited = wait_served(6, 0.4, 99, 1e9)
         assert motion is not None and motion.step == 6 and motion.rear is None
         assert waited < 0.4  # asked at a quarter of the usual time, not waited out
 
@@ -919,4 +913,4 @@ def test_a_follower_waits_for_a_leader_there_but_late_and_stands_at_once_when_it
         assert links.wait(7, 0.2, StopFlag(), dropped) is None  # no hold: given up
         assert 0.2 <= time.monotonic() - t0 < 1.5
         token.undeclare()
-    assert drops == []
+    assert dropped == []
