@@ -7,10 +7,11 @@ Each trial is one ``artpark-swarm up CONFIG --json`` child process (the very cod
 and, at sim times drawn for the trial, SIGKILLs one process of the chosen kinds (``module``,
 ``coordinator``, ``recorder``) — only that pid, and only after checking from
 ``/proc/<pid>/cmdline`` that it is a process of this trial's run folder. ``--hang`` sends
-SIGSTOP instead, to modules only: the process hangs with its connections and its liveliness
-token open, as a deadlocked one does — the coordinator finds it silent after
-``sim.step_timeout`` (``stalled``), the launcher kills it, and with ``--restart on-failure``
-starts it again.
+SIGSTOP instead (modules and the coordinator): the process hangs with its connections and its
+liveliness token open, as a deadlocked one does. A module: the coordinator finds it silent
+after ``sim.step_timeout`` (``stalled``). The coordinator: its hub stops answering, and
+zenoh's lease (10 s) ends every session to it. Either way the launcher kills it, and with
+``--restart on-failure`` starts it again.
 
 **Sim time** comes from the bus: a second zenoh session with the launcher's credentials
 (``trial-NN/secrets/launcher.cred``; the hub's ACL lets the launcher subscribe to the whole
@@ -124,8 +125,8 @@ def configure(name: str, parser: argparse.ArgumentParser) -> None:
                         dest="kills_per_trial",
                         help=f"SIGKILLs per trial, at most {MAX_KILLS} (default 1)")
     parser.add_argument("--hang", action="store_true",
-                        help="SIGSTOP instead of SIGKILL: the module hangs with its "
-                             "connections open, as a deadlocked process does (modules only)")
+                        help="SIGSTOP instead of SIGKILL: the process hangs with its "
+                             "connections open, as a deadlocked one does (modules, coordinator)")
     parser.add_argument("--restart", choices=RESTART_CHOICES, default=None,
                         help="the trials' supervision.restart (default: the config's)")
     parser.add_argument("--window", default=DEFAULT_WINDOW, metavar="LO,HI",
@@ -227,10 +228,9 @@ def validate(args: argparse.Namespace) -> Options:
     from artpark_protocol.config import load_config
 
     kinds = parse_kinds(args.kill)
-    if args.hang and kinds != ["module"]:
-        raise UserError(f"--hang: only modules can be hung (--kill module), not "
-                        f"{', '.join(k for k in kinds if k != 'module')}: a hung coordinator "
-                        f"or recorder is not detected")
+    if args.hang and "recorder" in kinds:
+        raise UserError("--hang: modules and the coordinator can be hung, not the recorder "
+                        "(a hung recorder is not detected: the clock gives up waiting for it)")
     window = parse_window(args.window)
     if args.trials > MAX_TRIALS:
         raise UserError(f"--trials: at most {MAX_TRIALS}, got {args.trials}")
@@ -683,7 +683,7 @@ def execute_kill(pk: PlannedKill, folder: Path, kinds: list[str], watch: Watch,
         rec["killed"] = True
     except ProcessLookupError:
         rec["note"] = "already gone"
-    if rec["killed"] and target["role"] == "coordinator":
+    if rec["killed"] and target["role"] == "coordinator":  # (hung: killed by its launcher)
         watch.stale = True  # its hub is gone: a resumed coordinator is a new one
     return rec
 

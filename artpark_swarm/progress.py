@@ -16,6 +16,7 @@ becomes a line, the rest are counted (:attr:`Progress.drops`).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -191,9 +192,17 @@ class Listener:
                         for key in (self.keys.coordinator_all, self.keys.states,
                                     self.keys.telemetries, self.keys.module_events)]
         self.token = self.session.liveliness().declare_token(self.keys.alive(LAUNCHER))
+        self.hub = self.session.liveliness().declare_subscriber(
+            self.keys.alive(COORDINATOR), zenoh.handlers.FifoChannel(64), history=True)
+        self._put = zenoh.SampleKind.PUT
+        self.hub_lost_at: float | None = None
+        """[unix s] when the coordinator's token went (its hub closed, crashed or stopped
+        answering: zenoh's lease), None while it is there"""
 
     def drain(self, progress: Progress, limit: int = 2000) -> list[str]:
         """Feed what arrived to ``progress``: the lines worth printing."""
+        while (a := self.hub.try_recv()) is not None:
+            self.hub_lost_at = None if a.kind == self._put else time.time()
         lines: list[str] = []
         subs = [(self.events, False)] + [(sub, True) for sub in self.chatter]
         for sub, skip_events in subs:
@@ -210,6 +219,7 @@ class Listener:
         return lines
 
     def close(self) -> None:
+        self.hub.undeclare()
         self.token.undeclare()
         for sub in self.chatter:
             sub.undeclare()

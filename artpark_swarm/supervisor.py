@@ -64,6 +64,8 @@ class Child:
     here, or still running)"""
     cpu_start: float | None = None
     """CPU seconds it had used when the run got under way (its start-up; None: not taken)"""
+    killed: bool = False
+    """SIGKILLed as hung (:meth:`Supervisor.kill`)"""
 
     def record(self) -> dict[str, object]:
         """Its entry in ``run.json``'s ``processes``."""
@@ -335,12 +337,14 @@ class Supervisor:
     def current(self, name: str) -> Child | None:
         return next((c for c in self.children if c.name == name), None)
 
-    def kill(self, name: str) -> None:
-        """SIGKILL a hung process (the coordinator reported it stalled)."""
+    def kill(self, name: str, why: str = "stalled") -> None:
+        """SIGKILL a hung process (the coordinator reported it stalled; the coordinator: its
+        hub stopped answering while its process lives)."""
         ch = self.current(name)
-        if ch is not None and ch.alive():
+        if ch is not None and not ch.killed and ch.alive():
             ch.signal(signal.SIGKILL)
-            self.notes.append(f"{name} stalled: killed")
+            ch.killed = True
+            self.notes.append(f"{name} {why}: killed")
 
     def poll(self, over: bool, respec: Callable[[Child], Launch]) -> bool:
         """Note ended children, schedule or start restarts; True when something changed."""

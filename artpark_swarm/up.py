@@ -21,7 +21,9 @@ it said the input was bad, else 1). Once the run is under way, a child that dies
 failed) is started again by the restart policy of ``supervision``
 (:class:`~artpark_swarm.supervisor.Supervisor`): a module resumes where it stood, a coordinator
 takes the run over, a recorder continues the recording in a new file; a module the
-coordinator reports stalled is killed first. ``run.json`` lists every process instance.
+coordinator reports stalled is killed first, and so is a coordinator whose hub stopped
+answering (its token gone, its process alive: hung). ``run.json`` lists every process
+instance.
 """
 
 from __future__ import annotations
@@ -52,12 +54,21 @@ from artpark_swarm.supervisor import (
     stop_children,
     wait_all,
 )
+from coordinator.process import LEAVE_TIMEOUT
 
 GRACE = 15.0
 """Wall seconds the others get to exit once the coordinator has ended."""
 RECORDER_GRACE = 300.0
 """... and the recorder, which may still be working through its backlog (measured: 26 s
 behind the run at 16 modules on 2 cores; stopped after 15 s, it lost the last 146 steps)."""
+HUNG_HUB = 2.0
+"""Wall seconds the coordinator's process may live on after its token went (zenoh's lease:
+its hub stopped answering) before the launcher takes it for hung and kills it — it is then
+restarted like one that died."""
+DONE_EXIT = LEAVE_TIMEOUT + 10.0
+"""Wall seconds the coordinator may take to exit after its ``done`` (it waits up to
+``LEAVE_TIMEOUT`` for the others to leave) before the launcher takes it for hung and kills it
+(the result is in: it is not restarted)."""
 LISTEN_ATTEMPT = 0.5
 """Wall seconds of one attempt of the launcher to reach the hub (it retries while the
 coordinator runs, up to ``sim.join_timeout``)."""
@@ -322,6 +333,8 @@ def watch(coord: Child, listener: Listener | None, progress: Progress, stop: Sto
         live.start()
     try:
         next_draw = 0.0
+        done_at: float | None = None
+        """[monotonic s] when the coordinator's done came"""
         run_dir = Path(run_info["run_dir"]) if run_info else None
         spec_of = respec(run_dir) if run_dir is not None else (lambda ch: ch.spec)
         while True:
@@ -333,6 +346,14 @@ def watch(coord: Child, listener: Listener | None, progress: Progress, stop: Sto
             if sup is not None:
                 for m in progress.take_stalled():
                     sup.kill(m)
+                lost = listener.hub_lost_at if listener is not None else None
+                if (lost is not None and progress.done is None and lost > coord.started
+                        and time.time() - lost > HUNG_HUB and coord.alive()):
+                    sup.kill("coordinator", "hung (its hub stopped answering)")
+                if progress.done is not None and done_at is None:
+                    done_at = time.monotonic()
+                if done_at is not None and time.monotonic() - done_at > DONE_EXIT:
+                    sup.kill("coordinator", f"still there {DONE_EXIT:g} s after done")
                 if progress.started and sup.poll(progress.done is not None or bool(stop),
                                                  spec_of) and run_info is not None:
                     run_info["processes"] = sup.records()
