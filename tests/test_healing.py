@@ -7,8 +7,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -345,6 +347,67 @@ def test_a_killed_coordinator_is_restarted_and_takes_the_run_over(tmp_path: Path
     # the recorder waited the gap out: one recording, nothing missing
     assert trial["recordings_verified"] == trial["recordings_total"] == 1
     assert trial["steps_missing"] == 0
+
+
+def test_a_hung_coordinator_is_killed_by_its_launcher_and_restarted_and_takes_the_run_over(
+        tmp_path: Path) -> None:
+    """The coordinator hangs mid-run (SIGSTOP: its process lives, its hub stops answering):
+    zenoh's lease ends every session to it, the launcher sees its token go while its process
+    lives, kills it and restarts it, and the new one takes the run over. (Before, nothing
+    noticed: the members gave up on the hub, were restarted until their restarts ran out, and
+    the run never ended.)"""
+    report = chaos(tmp_path, "--kill", "coordinator", "--hang", "--restart", "on-failure",
+                   "--window", "2s,6s")
+    (trial,) = report["trials"]
+    (kill,) = trial["kills"]
+    assert kill["killed"] and kill["target"] == "coordinator", (kill, trial["reason"])
+    assert trial["outcome"] == "full" and trial["restarts"] == 1
+    assert kill["recovery_via"] == "resumed"
+    up_err = (Path(trial["run_dir"]) / "up.err").read_text()
+    assert up_err.count("coordinator hung (its hub stopped answering): killed") == 1
+    assert len(summary_of(trial)["resumes"]) == 1
+
+
+def test_a_coordinator_that_hangs_after_done_is_killed_and_the_run_ends(tmp_path: Path) -> None:
+    """The coordinator hangs once it has said ``done`` (SIGSTOP while it waits for the others
+    to leave): the launcher kills it when it is still there ``DONE_EXIT`` s after ``done``, does
+    not restart it, and ends the run with the result it had — nothing left running. (Before,
+    ``up`` waited for it for ever.)"""
+    from artpark_swarm.up import DONE_EXIT
+
+    data = yaml.safe_load((ROOT / "configs" / "3mod.yaml").read_text())
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
+    data["swarm"] = f"hangdone{os.getpid()}"
+    cfg, out = tmp_path / "3mod.yaml", tmp_path / "run"
+    cfg.write_text(yaml.safe_dump(data))
+    up = subprocess.Popen([sys.executable, "-m", "artpark_swarm.cli", "up", str(cfg), "--out",
+                           str(out), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True, cwd=ROOT, stdin=subprocess.DEVNULL)
+    try:
+        log = out / "logs" / "coordinator.log"
+        deadline = time.monotonic() + 120
+        while not (log.exists() and "done: " in log.read_text()):
+            assert up.poll() is None and time.monotonic() < deadline, "no done"
+            time.sleep(0.02)
+        (coord,) = [p["pid"] for p in json.loads((out / "run.json").read_text())["processes"]
+                    if p["role"] == "coordinator"]
+        os.kill(coord, signal.SIGSTOP)
+        t0 = time.monotonic()
+        stdout, stderr = up.communicate(timeout=DONE_EXIT + 60)
+        took = time.monotonic() - t0
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+        for pid in processes_of(out):
+            os.kill(pid, signal.SIGKILL)
+    assert up.returncode == 0, stderr[-2000:]
+    assert json.loads(stdout)["full_chain"]
+    assert f"coordinator still there {DONE_EXIT:g} s after done: killed" in stderr
+    assert DONE_EXIT - 1 < took < DONE_EXIT + 30
+    assert processes_of(out) == []
+    run = json.loads((out / "run.json").read_text())
+    assert [p["name"] for p in run["processes"]].count("coordinator") == 1  # not restarted
 
 
 def test_a_killed_recorder_is_followed_by_one_that_continues_the_recording(
