@@ -123,7 +123,8 @@ def configure(name: str, parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_KINDS})")
     parser.add_argument("--kills-per-trial", type=positive_int, default=1, metavar="N",
                         dest="kills_per_trial",
-                        help=f"SIGKILLs per trial, at most {MAX_KILLS} (default 1)")
+                        help=f"kills (SIGKILL, or SIGSTOP with --hang) per trial, at most "
+                             f"{MAX_KILLS} (default 1)")
     parser.add_argument("--hang", action="store_true",
                         help="SIGSTOP instead of SIGKILL: the process hangs with its "
                              "connections open, as a deadlocked one does (modules, coordinator)")
