@@ -600,6 +600,7 @@ def run_trial(index: int, config: SwarmConfig, restart: str, out: Path,
               on_status: Callable[[str], None] | None = None) -> dict[str, Any]:
     """One trial: ``up`` in ``out/trial-NN``, the kills of ``plan`` (``hang``: SIGSTOPs); its
     report (also written to ``trial-NN/chaos.json``)."""
+    verb = "hung" if hang else "killed"
     folder = out / f"trial-{index:02d}"
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -638,11 +639,11 @@ def run_trial(index: int, config: SwarmConfig, restart: str, out: Path,
                                           hang=hang))
             if on_status is not None and now >= next_status:
                 next_status = now + 0.1
-                on_status(_status(watch, kills, len(plan)))
+                on_status(_status(watch, kills, len(plan), verb))
             if not got:
                 time.sleep(POLL)
         if on_status is not None:
-            on_status(_status(watch, kills, len(plan)))
+            on_status(_status(watch, kills, len(plan), verb))
     except BaseException:  # Ctrl-C, SIGTERM: the trial's swarm is stopped, nothing left behind
         watch.close()
         stop_up(proc, STOP_GRACE)
@@ -689,13 +690,14 @@ def execute_kill(pk: PlannedKill, folder: Path, kinds: list[str], watch: Watch,
     return rec
 
 
-def _status(watch: Watch, kills: list[dict[str, Any]], planned: int) -> str:
+def _status(watch: Watch, kills: list[dict[str, Any]], planned: int, verb: str = "killed"
+            ) -> str:
     """A short line on the progress bar: sim time, kills so far, the last coordinator event."""
     parts = [f"t {watch.sim_time:.2f} s" + ("~" if watch.source == "estimate" else "")
              if watch.source else "starting"]
     done = [k for k in kills if k["killed"]]
     if planned:
-        parts.append(f"{len(done)}/{planned} killed" + (
+        parts.append(f"{len(done)}/{planned} {verb}" + (
             f" ({done[-1]['target']})" if done else ""))
     if watch.seen:
         parts.append(watch.seen[-1].kind)
@@ -873,9 +875,11 @@ def table(report: dict[str, Any], title: str) -> Any:
     from rich.table import Table
     from rich.text import Text
 
+    verb = "hung" if report.get("signal") == "SIGSTOP" else "killed"
     t = Table(title=Text(title))
     for col in COLUMNS:
-        t.add_column(Text(col), no_wrap=col in ("killed (sim time)", "outcome"),
+        t.add_column(Text(col.replace("killed", verb)),
+                     no_wrap=col in ("killed (sim time)", "outcome"),
                      justify="left" if col in ("killed (sim time)", "outcome", "lost",
                                                "recovery [s]") else "right")
     rows = ([report["reference"]] if report["reference"] else []) + report["trials"]
@@ -894,7 +898,7 @@ def table(report: dict[str, Any], title: str) -> Any:
            f"({s['recovered']}/{s['kills_done']})")
     t.add_section()
     t.add_row(*(Text(c) for c in (
-        "total", f"{s['kills_done']}/{s['kills_planned']} killed",
+        "total", f"{s['kills_done']}/{s['kills_planned']} {verb}",
         f"{s['assembled_full']} full / {s['assembled_reduced']} reduced / "
         f"{s['not_assembled']} not", _na(s["lost_modules"]), _na(s["restarts"]), rec,
         f"{s['recordings_verified']}/{s['recordings_total']}", _na(s["steps_missing"]),

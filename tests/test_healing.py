@@ -366,6 +366,8 @@ def test_a_hung_coordinator_is_killed_by_its_launcher_and_restarted_and_takes_th
     up_err = (Path(trial["run_dir"]) / "up.err").read_text()
     assert up_err.count("coordinator hung (its hub stopped answering): killed") == 1
     assert len(summary_of(trial)["resumes"]) == 1
+    table = (tmp_path / "out" / "table.txt").read_text()
+    assert "hung (sim time)" in table and "1/1 hung" in table and "killed" not in table
 
 
 def test_a_coordinator_that_hangs_after_done_is_killed_and_the_run_ends(tmp_path: Path) -> None:
