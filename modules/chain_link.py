@@ -158,6 +158,11 @@ class Presence:
         now, left = time.monotonic(), self.left_at
         return any(now - left.get(m, -math.inf) < self.rejoin_timeout for m in ahead)
 
+    def there_until(self, member: str, until: float) -> bool:
+        """Whether ``member``'s token is there and the wall clock (monotonic) is before
+        ``until``: how long a follower waits for a leader that is there but late."""
+        return member in self.present and time.monotonic() < until
+
     def wait_present(self, member: str, timeout: float, stop: StopFlag) -> bool:
         """Wait up to ``timeout`` wall seconds for ``member``'s token (a restarted follower
         whose leader is itself being restarted: its history comes once the leader has taken
@@ -313,12 +318,9 @@ def leader_lead(session: Any, keys: KeySpace, follows: ChainFollower, presence: 
     if there and first - 1 <= made < last:
         follows.follow(leader)
         give_up = time.monotonic() + presence.rejoin_timeout / 2
-
-        def held() -> bool:
-            return leader in presence.present and time.monotonic() < give_up
-
         for k in range(made + 1, last + 1):
-            motion = follows.wait(k, timeout, stop, dropped, held=held)
+            motion = follows.wait(k, timeout, stop, dropped,
+                                  held=lambda: presence.there_until(leader, give_up))
             if motion is None:
                 break
             lead[k] = motion

@@ -335,8 +335,7 @@ def main(config: SwarmConfig, module_id: str, *, connect: list[str] | None = Non
                     late = time.monotonic() + LATE_HOLD * config.sim.step_timeout
 
                     def held(ahead: list[str] = ahead, late: float = late) -> bool:
-                        return presence.away_ahead(ahead) or (
-                            ahead[0] in presence.present and time.monotonic() < late)
+                        return presence.away_ahead(ahead) or presence.there_until(ahead[0], late)
 
                     motion = follows.wait(k, config.sim.step_timeout / 4, stop, dropped,
                                           held=held, idle=serve_status)
