@@ -4,8 +4,11 @@ loopback (no processes)."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -531,6 +534,24 @@ def _row_on_loopback(n: int) -> tuple[SwarmConfig, checks.Bounds, KeySpace, Zeno
         listen=[f"tcp/127.0.0.1:{port}"])
 
 
+@contextlib.contextmanager
+def _leader_and_follower(n: int, rejoin_timeout: float) -> Iterator[tuple[Any, ...]]:
+    """Real zenoh on loopback for a row of ``n`` modules (:func:`_row_on_loopback`): the hub,
+    a session for the leader m1 and one for its follower m2 with its Presence and
+    ChainFollower → (config, bounds, keys, leader session, follower session, presence,
+    follower)."""
+    from artpark_protocol.runtime import Doorbell
+    from artpark_protocol.transport import open_session
+    from modules.chain_link import ChainFollower, Presence
+
+    c, bounds, keys, z = _row_on_loopback(n)
+    with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
+        presence = Presence(follower, keys, rejoin_timeout=rejoin_timeout)
+        links = ChainFollower(follower, keys, bounds, Doorbell(),
+                              StateCache(c.module_ids, me="m2"))
+        yield c, bounds, keys, leader, follower, presence, links
+
+
 def _motion_at_start(c: SwarmConfig, m: str, step: int) -> bytes:
     """Module ``m``'s motion of ``step``, standing where it started, its rear axle at 0.1 m/s."""
     from artpark_protocol.messages import Motion, encode
@@ -793,17 +814,11 @@ def test_a_restarted_follower_waits_for_its_leader_lost_with_it_and_for_its_next
     import threading
     import time
 
-    from artpark_protocol.runtime import Doorbell, StopFlag
-    from artpark_protocol.transport import open_session
-    from modules.chain_link import ChainFollower, MotionHistory, Presence, leader_lead
+    from artpark_protocol.runtime import StopFlag
+    from modules.chain_link import MotionHistory, Presence, leader_lead
 
-    c, bounds, keys, z = _row_on_loopback(3)
     dropped = Dropped()
-
-    with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
-        presence = Presence(follower, keys, rejoin_timeout=20.0)
-        links = ChainFollower(follower, keys, bounds, Doorbell(),
-                              StateCache(c.module_ids, me="m2"))
+    with _leader_and_follower(3, 20.0) as (c, bounds, keys, leader, follower, presence, links):
         done = threading.Event()
         back: list[float] = []
 
@@ -854,17 +869,11 @@ def test_a_follower_waits_for_a_leader_there_but_late_and_stands_at_once_when_it
     import time
 
     from artpark_protocol.messages import Motion, encode
-    from artpark_protocol.runtime import Doorbell, StopFlag
-    from artpark_protocol.transport import open_session
-    from modules.chain_link import ChainFollower, MotionHistory, Presence
+    from artpark_protocol.runtime import StopFlag
+    from modules.chain_link import MotionHistory
 
-    c, bounds, keys, z = _row_on_loopback(2)
     dropped = Dropped()
-
-    with (open_session(z, hub=True), open_session(z) as leader, open_session(z) as follower):
-        presence = Presence(follower, keys, rejoin_timeout=0.0)
-        links = ChainFollower(follower, keys, bounds, Doorbell(),
-                              StateCache(c.module_ids, me="m2"))
+    with _leader_and_follower(2, 0.0) as (c, bounds, keys, leader, follower, presence, links):
         links.follow("m1")
         history = MotionHistory(leader, keys, "m1")
         token = leader.liveliness().declare_token(keys.alive("m1"))
@@ -891,8 +900,8 @@ def test_a_follower_waits_for_a_leader_there_but_late_and_stands_at_once_when_it
             server.start()
             try:
                 t0 = time.monotonic()
-                got = links.wait(step, timeout, StopFlag(), dropped, held=lambda: (
-                    "m1" in presence.present and time.monotonic() < until))
+                got = links.wait(step, timeout, StopFlag(), dropped,
+                                 held=lambda: presence.there_until("m1", until))
                 return got, time.monotonic() - t0
             finally:
                 done.set()
