@@ -22,7 +22,9 @@ Healing (the run goes on when a process is lost and ``up`` starts it again):
   and what it took since its last flush, however loaded the machine.
 * **A resumed recorder** (``resume=True``, in place of a lost one, writing ``recording.N.rrd``
   with the run's recording id) takes the first tick it hears at whatever step, then one step at
-  a time, and marks the gap (``events/recorder``: "recorder resumed at step k"). Its trails
+  a time, and marks the gap (``events/recorder``: "recorder resumed at step k"); what comes
+  before that tick is dropped, but the coordinator's ``done`` (a recorder that replaced a hung
+  one while the coordinator waited for the last Tick to be taken hears no tick). Its trails
   start from the earlier instances' trajectory tables.
 * **A lost coordinator** (its liveliness token gone without ``done``): the recorder keeps
   recording and waits for it up to ``supervision.hub_timeout`` wall seconds ("coordinator lost
@@ -229,9 +231,10 @@ class _Recorder:
                                    f"{msg.step} (the steps before are in the run's earlier "
                                    "recording files)")
             elif self.clock.waiting:
-                self.drops.drop(key, "before the first tick a resumed recorder hears",
-                                kind="before_resume")
-                return
+                if not _is_done(msg):  # (done ends the run: it may come before any tick)
+                    self.drops.drop(key, "before the first tick a resumed recorder hears",
+                                    kind="before_resume")
+                    return
             else:
                 check_not_ahead(msg, self.clock.last)
         except ValueError as exc:
@@ -240,7 +243,7 @@ class _Recorder:
         self.count += 1
         self.paths.add(msg)
         _log_message(self.rlog, msg, self.log)
-        if isinstance(msg, Event) and msg.module == COORDINATOR and msg.kind == "done":
+        if _is_done(msg):
             self.done_at = now
 
     def on_coordinator(self, present: bool, now: float) -> None:
@@ -269,6 +272,11 @@ class _Recorder:
                        "recording closed", self.hub_timeout, step)
         self.rlog.note(step, self.sim_time, f"coordinator not back after {self.hub_timeout:g} "
                        f"s: the recording ends at step {step}", error=True)
+
+
+def _is_done(msg: object) -> bool:
+    """The coordinator's ``done``: the run is over."""
+    return isinstance(msg, Event) and msg.module == COORDINATOR and msg.kind == "done"
 
 
 def _write_trajectories(paths: TrajectoryTable, path: Path, log: logging.Logger, *,

@@ -480,6 +480,31 @@ def test_a_killed_recorder_is_repaired_and_a_resumed_one_continues_the_recording
     assert all(math.isfinite(r["v"]) for r in t1 if r["module"] != "m1")
 
 
+def test_a_resumed_recorder_that_hears_done_before_any_tick_ends_the_recording(
+    tmp_path: Path, processes: Callable[..., subprocess.Popen[bytes]]
+) -> None:
+    """A recorder started in place of a hung one while the coordinator waited for the run's
+    last Tick to be taken hears no tick, only ``done``: it records that and exits (before, it
+    dropped it as coming before its first tick and waited on)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    config, _ = make_config(run)
+    hub = Hub(config)
+    try:
+        second = processes(run, "recorder.1", rrd=run / "recording.1.rrd",
+                           recording_id=f"run-{uuid.uuid4().hex}", resume=True)
+        wait_for(hub.recorder_alive, "the resumed recorder's token")
+        hub.published = 296  # the run's last step, ticked before this recorder came
+        hub.done()
+        assert wait_exit(second, 10.0) == 0  # while the hub (and its token) are still there
+    finally:
+        hub.close()
+    rec1 = run / "recording.1.rrd"
+    assert verify(rec1) is None
+    texts = census(rec1)["texts"]
+    assert [k for lines in texts.values() for k, t in lines if "done" in t] == [296], texts
+
+
 def test_a_recorder_waits_out_a_lost_coordinator(
     tmp_path: Path, processes: Callable[..., subprocess.Popen[bytes]]
 ) -> None:
