@@ -7,11 +7,12 @@ Each trial is one ``artpark-swarm up CONFIG --json`` child process (the very cod
 and, at sim times drawn for the trial, SIGKILLs one process of the chosen kinds (``module``,
 ``coordinator``, ``recorder``) — only that pid, and only after checking from
 ``/proc/<pid>/cmdline`` that it is a process of this trial's run folder. ``--hang`` sends
-SIGSTOP instead (modules and the coordinator): the process hangs with its connections and its
-liveliness token open, as a deadlocked one does. A module: the coordinator finds it silent
-after ``sim.step_timeout`` (``stalled``). The coordinator: its hub stops answering, and
-zenoh's lease (10 s) ends every session to it. Either way the launcher kills it, and with
-``--restart on-failure`` starts it again.
+SIGSTOP instead: the process hangs with its connections and its liveliness token open, as a
+deadlocked one does. A module: the coordinator finds it silent after ``sim.step_timeout``
+(``stalled``). The recorder: the clock holds once it is ``supervision.recorder_lag`` steps
+behind, and it is stalled when it takes no Tick for ``sim.step_timeout`` then. The
+coordinator: its hub stops answering, and zenoh's lease (10 s) ends every session to it. Each
+way the launcher kills it, and with ``--restart on-failure`` starts it again.
 
 **Sim time** comes from the bus: a second zenoh session with the launcher's credentials
 (``trial-NN/secrets/launcher.cred``; the hub's ACL lets the launcher subscribe to the whole
@@ -127,7 +128,7 @@ def configure(name: str, parser: argparse.ArgumentParser) -> None:
                              f"{MAX_KILLS} (default 1)")
     parser.add_argument("--hang", action="store_true",
                         help="SIGSTOP instead of SIGKILL: the process hangs with its "
-                             "connections open, as a deadlocked one does (modules, coordinator)")
+                             "connections open, as a deadlocked one does")
     parser.add_argument("--restart", choices=RESTART_CHOICES, default=None,
                         help="the trials' supervision.restart (default: the config's)")
     parser.add_argument("--window", default=DEFAULT_WINDOW, metavar="LO,HI",
@@ -229,9 +230,6 @@ def validate(args: argparse.Namespace) -> Options:
     from artpark_protocol.config import load_config
 
     kinds = parse_kinds(args.kill)
-    if args.hang and "recorder" in kinds:
-        raise UserError("--hang: modules and the coordinator can be hung, not the recorder "
-                        "(a hung recorder is not detected: the clock gives up waiting for it)")
     window = parse_window(args.window)
     if args.trials > MAX_TRIALS:
         raise UserError(f"--trials: at most {MAX_TRIALS}, got {args.trials}")

@@ -23,7 +23,7 @@ from typing import Any
 
 from artpark_protocol.checks import Bounds, checked
 from artpark_protocol.config import SwarmConfig
-from artpark_protocol.ids import COORDINATOR, LAUNCHER
+from artpark_protocol.ids import COORDINATOR, LAUNCHER, RECORDER
 from artpark_protocol.keys import KeySpace
 from artpark_protocol.messages import (
     Chain,
@@ -77,7 +77,8 @@ class Progress:
     last_chain: Chain | None = None
     """the latest chain message (the plan and the run's ledger)"""
     stalled: list[str] = field(default_factory=list)
-    """modules the coordinator reported stalled, not yet taken (:meth:`take_stalled`)"""
+    """modules (and the recorder) the coordinator reported stalled, not yet taken
+    (:meth:`take_stalled`)"""
     scenario_phase: str = ""
     """the scenario's phase as the latest ``phase`` event told it ("": none heard), e.g.
     ``phase 2/4 disperse``, ``phase 2/4 disperse ok``"""
@@ -129,7 +130,7 @@ class Progress:
                 self._take_phase(msg)
             if msg.kind == "fault" and msg.data.get("kind") == "stalled":
                 m = msg.data.get("module")
-                if isinstance(m, str) and m in self.rows:
+                if isinstance(m, str) and (m in self.rows or m == RECORDER):
                     self.stalled.append(m)
             line = f"[{msg.sim_time:7.2f} s] {msg.kind}: {msg.text}"
             self.lines = (self.lines + [line])[-EVENT_LINES:]
@@ -148,7 +149,7 @@ class Progress:
         self.scenario_phase = text
 
     def take_stalled(self) -> list[str]:
-        """The modules reported stalled since the last call."""
+        """The modules (and the recorder) reported stalled since the last call."""
         out, self.stalled = self.stalled, []
         return out
 

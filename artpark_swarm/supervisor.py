@@ -276,6 +276,22 @@ def wait_all(children: list[Child], timeout: float) -> None:
         time.sleep(0.02)
 
 
+def wait_working(child: Child, timeout: float, idle: float) -> bool:
+    """Wait up to ``timeout`` wall seconds for ``child`` to exit while it works; False when it
+    used no CPU for ``idle`` wall seconds meanwhile (hung: stopped, or deadlocked) — it is still
+    there then."""
+    deadline = time.monotonic() + timeout
+    cpu, since = child.cpu_now(), time.monotonic()
+    while child.alive() and time.monotonic() < deadline:
+        now, used = time.monotonic(), child.cpu_now()
+        if used != cpu:
+            cpu, since = used, now
+        elif now - since > idle:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def stop_children(children: list[Child], timeout: float = TERM_TIMEOUT) -> None:
     """SIGTERM every live child, then SIGKILL whoever is still there at the deadline."""
     for ch in children:

@@ -29,6 +29,7 @@ instance.
 from __future__ import annotations
 
 import datetime as _dt
+import signal
 import sys
 import time
 import uuid
@@ -53,6 +54,7 @@ from artpark_swarm.supervisor import (
     start_swarm,
     stop_children,
     wait_all,
+    wait_working,
 )
 from coordinator.process import LEAVE_TIMEOUT
 
@@ -61,6 +63,9 @@ GRACE = 15.0
 RECORDER_GRACE = 300.0
 """... and the recorder, which may still be working through its backlog (measured: 26 s
 behind the run at 16 modules on 2 cores; stopped after 15 s, it lost the last 146 steps)."""
+HUNG_RECORDER = 5.0
+"""Wall seconds the recorder may use no CPU while the launcher waits for it to finish (it is
+draining and writing then) before it is taken for hung and killed: its recording is cut."""
 HUNG_HUB = 2.0
 """Wall seconds the coordinator's process may live on after its token went (zenoh's lease:
 its hub stopped answering) before the launcher takes it for hung and kills it — it is then
@@ -110,6 +115,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     run_info: dict[str, Any] = {}
     listener: list[Listener] = []
     cpu_marks: dict[str, float] = {}
+    hung_recorder = False
     secrets = make_secrets(config, run_dir)
     recording_id = str(uuid.uuid4())
 
@@ -152,7 +158,13 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
                     # the recorder works through what it has received (it may lag the run by
                     # many seconds on a loaded machine) and exits by itself once the bus is
                     # quiet after 'done': a SIGTERM now would lose the tail of the recording
-                    wait_all([ch for ch in children if ch.role == "recorder"], RECORDER_GRACE)
+                    for ch in [ch for ch in children if ch.role == "recorder"]:
+                        if not wait_working(ch, RECORDER_GRACE, HUNG_RECORDER):
+                            ch.signal(signal.SIGKILL)
+                            hung_recorder = True
+                            err.print(f"artpark-swarm up: the recorder used no CPU for "
+                                      f"{HUNG_RECORDER:g} s after the run (hung): killed; its "
+                                      f"recording is cut", markup=False, soft_wrap=True)
             finally:
                 stop_children(children)
                 for ch in children:
@@ -177,7 +189,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
         reason = f"{failed.name} failed before the start"
     else:
         reason = "no result"
-    recording_lost = sup is not None and "recorder" in sup.lost
+    recording_lost = hung_recorder or (sup is not None and "recorder" in sup.lost)
     if sup is not None and sup.cut:
         unsound = check_recordings(sup.cut, err)
         recording_lost = recording_lost or bool(unsound)

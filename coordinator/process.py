@@ -210,24 +210,40 @@ class Coordinator:
             f"no recorder came back within {self.grace:g} s; the run goes on unrecorded",
             "lost", 0.01)
 
-    def wait_for_recorder(self, k: int, t: float, builder: ChainBuilder, live: set[str]
-                          ) -> None:
-        """Hold Tick ``k`` while the recorder is more than ``supervision.recorder_lag`` steps
-        behind (its :class:`~artpark_protocol.messages.Progress`), for up to
-        ``supervision.rejoin_timeout`` wall seconds: what a killed recorder had not written yet
-        is then bounded. A recorder that does not catch up in that time is let be (once)."""
+    def wait_for_recorder(self, k: int, t: float, builder: ChainBuilder, live: set[str],
+                          lag: int | None = None) -> None:
+        """Hold Tick ``k`` while the recorder is more than ``lag`` steps behind
+        (``supervision.recorder_lag``; its :class:`~artpark_protocol.messages.Progress`), for
+        up to ``supervision.rejoin_timeout`` wall seconds: what a killed recorder had not
+        written yet is then bounded. A recorder that does not catch up in that time is let be
+        (once). One that takes no Tick for ``sim.step_timeout`` meanwhile is hung: a
+        ``stalled`` fault (its launcher kills it, and restarts it); once it is gone the clock
+        holds for a recorder to come back (:meth:`hold_for_recorder`), in this step."""
         sup = self.config.supervision
+        lag = sup.recorder_lag if lag is None else lag
+        heard = [self.hub.recorder_progress(), time.monotonic(), False]
+        """[the last progress, when it last changed, stalled said]"""
 
         def behind() -> bool:
-            return (RECORDER in self.hub.members
-                    and k - self.hub.recorder_progress() > sup.recorder_lag)
+            if RECORDER not in self.hub.members:
+                return False
+            step, now = self.hub.recorder_progress(), time.monotonic()
+            if step != heard[0]:
+                heard[:2] = step, now
+            elif not heard[2] and now - heard[1] > self.config.sim.step_timeout:
+                heard[2] = True
+                self.publish(k, builder, builder.fault(
+                    RECORDER, t, "stalled", f"the recorder took no Tick for "
+                    f"{self.config.sim.step_timeout:g} s (at step {step} of {k})"))
+            return k - step > lag
 
         if self.recorder_slow or not behind():
             return
         self.recorder_slow = not self._hold_clock(
             k, t, builder, live, behind, sup.rejoin_timeout,
-            f"the recorder stayed more than {sup.recorder_lag} steps behind for "
+            f"the recorder stayed more than {lag} steps behind for "
             f"{sup.rejoin_timeout:g} s; the clock no longer waits for it", "slow", 0.001)
+        self.hold_for_recorder(k, t, builder, live)  # (it went while the clock waited)
 
     def riders_away(self, builder: ChainBuilder) -> list[str]:
         """The lost modules whose place is kept (restarts on) that are links of a moving chain
@@ -455,6 +471,8 @@ class Coordinator:
                                {"duration": sim.duration})
                 break
             k += 1
+        # the recorder takes the last Tick before done (a hung one is stalled, and replaced)
+        self.wait_for_recorder(k, k * period, builder, live, lag=0)
         sc = self.scenario
         result = builder.result(k + 1, k * period, reason, assembled=sc.assembled, ok=sc.ok,
                                 phases=sc.records(), error=sc.failed,

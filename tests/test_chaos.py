@@ -71,7 +71,6 @@ CFG = "configs/3mod.yaml"
     [CFG, "--kills-per-trial", "0"],
     [CFG, "--kills-per-trial", "101"],
     [CFG, "--restart", "sometimes"],
-    [CFG, "--hang", "--kill", "module,recorder"],  # a hung recorder is not detected
     [CFG, "--window", "0.5"],
     [CFG, "--window", "0.7,0.2"],
     [CFG, "--window", "0.2,1.5"],

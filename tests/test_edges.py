@@ -25,7 +25,7 @@ from test_swarm import cli, pid_alive, run_pids, swarm_run, wait_for, write_conf
 
 from artpark_protocol.config import load_config
 from artpark_swarm.progress import Progress
-from artpark_swarm.supervisor import Child
+from artpark_swarm.supervisor import Child, wait_working
 from artpark_swarm.up import cpu_use, failed_before_start
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -282,6 +282,30 @@ def test_a_child_is_reaped_with_its_exit_code_and_the_cpu_it_used(tmp_path):
         assert idle.popen.returncode == -signal.SIGKILL and idle.cpu is not None
     finally:
         for ch in (busy, idle):
+            if ch.alive():
+                os.killpg(ch.pid, signal.SIGKILL)
+                ch.wait(30.0)
+        log.close()
+
+
+def test_waiting_for_a_child_to_finish_tells_a_working_one_from_a_hung_one(tmp_path):
+    log = open(tmp_path / "c.log", "wb")  # noqa: SIM115 - closed below
+    burn = "import time\nwhile time.process_time() < 1.0:\n    pass\n"
+    busy = Child("recorder", None, "recorder", subprocess.Popen([sys.executable, "-c", burn],
+                                                              stdout=log, process_group=0),
+                 log, tmp_path / "c.log")
+    hung = Child("recorder", None, "recorder", subprocess.Popen(
+        [sys.executable, "-c", burn.replace("1.0", "60.0")], stdout=log, process_group=0),
+        log, tmp_path / "c.log")
+    try:
+        assert wait_working(busy, 60.0, idle=0.5)  # it worked until it exited
+        assert not busy.alive()
+        hung.signal(signal.SIGSTOP)
+        t0 = time.monotonic()
+        assert not wait_working(hung, 60.0, idle=0.5)  # no CPU for 0.5 s: hung, still there
+        assert time.monotonic() - t0 < 30.0 and hung.alive()
+    finally:
+        for ch in (busy, hung):
             if ch.alive():
                 os.killpg(ch.pid, signal.SIGKILL)
                 ch.wait(30.0)

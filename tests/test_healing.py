@@ -370,12 +370,17 @@ def test_a_hung_coordinator_is_killed_by_its_launcher_and_restarted_and_takes_th
     assert "hung (sim time)" in table and "1/1 hung" in table and "killed" not in table
 
 
-def test_a_coordinator_that_hangs_after_done_is_killed_and_the_run_ends(tmp_path: Path) -> None:
-    """The coordinator hangs once it has said ``done`` (SIGSTOP while it waits for the others
-    to leave): the launcher kills it when it is still there ``DONE_EXIT`` s after ``done``, does
-    not restart it, and ends the run with the result it had — nothing left running. (Before,
-    ``up`` waited for it for ever.)"""
-    from artpark_swarm.up import DONE_EXIT
+def test_a_coordinator_and_a_recorder_that_hang_after_done_are_killed_and_the_run_ends(
+        tmp_path: Path) -> None:
+    """The coordinator and the recorder hang once the coordinator has said ``done`` (SIGSTOP
+    while it waits for the others to leave, and the recorder finishes its recording): the
+    launcher kills the coordinator when it is still there ``DONE_EXIT`` s after ``done`` (not
+    restarted: the result is in), then the recorder once it has used no CPU for
+    ``HUNG_RECORDER`` s while the launcher waits for it — a ``recording`` fault, exit 1, the
+    cut file repaired — and ends the run with the result it had, nothing left running.
+    (Before, ``up`` waited for the coordinator for ever, and for a hung recorder 300 s.)"""
+    from artpark_swarm.chaos import verify_recording
+    from artpark_swarm.up import DONE_EXIT, GRACE, HUNG_RECORDER
 
     data = yaml.safe_load((ROOT / "configs" / "3mod.yaml").read_text())
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
@@ -391,11 +396,12 @@ def test_a_coordinator_that_hangs_after_done_is_killed_and_the_run_ends(tmp_path
         while not (log.exists() and "done: " in log.read_text()):
             assert up.poll() is None and time.monotonic() < deadline, "no done"
             time.sleep(0.02)
-        (coord,) = [p["pid"] for p in json.loads((out / "run.json").read_text())["processes"]
-                    if p["role"] == "coordinator"]
-        os.kill(coord, signal.SIGSTOP)
+        pids = {p["role"]: p["pid"]
+                for p in json.loads((out / "run.json").read_text())["processes"]}
+        os.kill(pids["coordinator"], signal.SIGSTOP)
+        os.kill(pids["recorder"], signal.SIGSTOP)
         t0 = time.monotonic()
-        stdout, stderr = up.communicate(timeout=DONE_EXIT + 60)
+        stdout, stderr = up.communicate(timeout=DONE_EXIT + 90)
         took = time.monotonic() - t0
     finally:
         if up.poll() is None:
@@ -403,13 +409,20 @@ def test_a_coordinator_that_hangs_after_done_is_killed_and_the_run_ends(tmp_path
             up.wait()
         for pid in processes_of(out):
             os.kill(pid, signal.SIGKILL)
-    assert up.returncode == 0, stderr[-2000:]
-    assert json.loads(stdout)["full_chain"]
+    assert up.returncode == 1, stderr[-2000:]  # the recording is cut
+    summary = json.loads(stdout)
+    assert summary["full_chain"]
+    assert ("recorder", "recording") in {(f["module"], f["kind"]) for f in summary["faults"]}
     assert f"coordinator still there {DONE_EXIT:g} s after done: killed" in stderr
-    assert DONE_EXIT - 1 < took < DONE_EXIT + 30
+    assert f"the recorder used no CPU for {HUNG_RECORDER:g} s after the run (hung)" in stderr
+    assert DONE_EXIT + HUNG_RECORDER - 1 < took < DONE_EXIT + GRACE + HUNG_RECORDER + 30
     assert processes_of(out) == []
     run = json.loads((out / "run.json").read_text())
-    assert [p["name"] for p in run["processes"]].count("coordinator") == 1  # not restarted
+    names = [p["name"] for p in run["processes"]]
+    assert names.count("coordinator") == 1 and names.count("recorder") == 1  # not restarted
+    assert [Path(p).name for p in summary["recordings"]] == ["recording.rrd"]
+    assert verify_recording(out / "recording.rrd")  # repaired: every chunk it had written
+    assert "Traceback" not in stderr
 
 
 def test_a_killed_recorder_is_followed_by_one_that_continues_the_recording(
@@ -435,6 +448,35 @@ def test_a_killed_recorder_is_followed_by_one_that_continues_the_recording(
     pace = trial["steps"] / trial["loop_wall_time"]  # steps per wall second
     lag = RECORDER_LAG + math.ceil(pace * 2 * FLUSH_EVERY) + 2
     assert min(a for a, _ in trial["steps_missing_ranges"]) >= kill_step - lag, (lag, trial)
+
+
+def test_a_hung_recorder_is_stalled_killed_and_followed_by_one_that_continues(
+        tmp_path: Path) -> None:
+    """The recorder hangs mid-run (SIGSTOP: its token stays). The clock runs on until it is
+    ``recorder_lag`` steps behind, then holds; it takes no Tick for ``step_timeout``: stalled,
+    killed by the launcher, restarted, and the new one records on. (Before, the clock gave up
+    waiting for it after ``rejoin_timeout``, the rest of the run went unrecorded, and ``up``
+    waited 300 s for it at the end.)"""
+    report = chaos(tmp_path, "--kill", "recorder", "--hang", "--restart", "on-failure",
+                   "--window", "2s,6s", supervision={"recorder_lag": RECORDER_LAG})
+    (trial,) = report["trials"]
+    (kill,) = trial["kills"]
+    assert kill["killed"], (kill, trial["reason"])
+    assert trial["exit_code"] == 0 and not trial["timed_out"]
+    assert trial["restarts"] == 1 and trial["outcome"] == "full"
+    assert trial["recordings_total"] == 2 == trial["recordings_verified"]
+    up_err = (Path(trial["run_dir"]) / "up.err").read_text()
+    assert up_err.count("recorder stalled: killed") == 1
+    faults = {(f["module"], f["kind"]) for f in summary_of(trial)["faults"]}
+    assert ("recorder", "stalled") in faults
+    # missing: what it had taken but not written at the hang, and the recorder_lag steps the
+    # clock ran on without it; the new recorder has every step after those
+    hang_step = round(kill["sim_time"] / 0.05)
+    pace = trial["steps"] / trial["loop_wall_time"]
+    unwritten = math.ceil(pace * 2 * FLUSH_EVERY) + 2
+    ranges = trial["steps_missing_ranges"]
+    assert ranges and max(b for _, b in ranges) <= hang_step + RECORDER_LAG + 10, trial
+    assert min(a for a, _ in ranges) >= hang_step - unwritten, (unwritten, trial)
 
 
 def test_without_a_coordinator_the_result_comes_from_the_last_chain_message() -> None:
