@@ -66,6 +66,8 @@ class Child:
     """CPU seconds it had used when the run got under way (its start-up; None: not taken)"""
     killed: bool = False
     """SIGKILLed as hung (:meth:`Supervisor.kill`)"""
+    ran: tuple[int | None, float] | None = None
+    """(its main thread's run time [ns], the monotonic time it was last seen to change)"""
 
     def record(self) -> dict[str, object]:
         """Its entry in ``run.json``'s ``processes``."""
@@ -101,6 +103,20 @@ class Child:
             return None
         fields = stat[stat.rindex(")") + 2:].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def still_for(self) -> float:
+        """Wall seconds its main thread — the one that runs its loop — has not run (the
+        scheduler's account, ``/proc/<pid>/task/<pid>/schedstat``, in ns: a thread that wakes
+        for a moment counts; one stopped, or blocked in a deadlock, does not), counted from the
+        first call; 0 once it has ended."""
+        try:
+            ran = int(Path(f"/proc/{self.pid}/task/{self.pid}/schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            return 0.0
+        now = time.monotonic()
+        if self.ran is None or self.ran[0] != ran:
+            self.ran = (ran, now)
+        return now - self.ran[1]
 
     def wait(self, timeout: float) -> bool:
         """Wait up to ``timeout`` wall seconds for it to end (reaped by :meth:`alive`); whether it
@@ -277,16 +293,12 @@ def wait_all(children: list[Child], timeout: float) -> None:
 
 
 def wait_working(child: Child, timeout: float, idle: float) -> bool:
-    """Wait up to ``timeout`` wall seconds for ``child`` to exit while it works; False when it
-    used no CPU for ``idle`` wall seconds meanwhile (hung: stopped, or deadlocked) — it is still
-    there then."""
+    """Wait up to ``timeout`` wall seconds for ``child`` to exit while it works; False when its
+    main thread did not run for ``idle`` wall seconds meanwhile (:meth:`Child.still_for`: hung,
+    stopped or deadlocked) — it is still there then."""
     deadline = time.monotonic() + timeout
-    cpu, since = child.cpu_now(), time.monotonic()
     while child.alive() and time.monotonic() < deadline:
-        now, used = time.monotonic(), child.cpu_now()
-        if used != cpu:
-            cpu, since = used, now
-        elif now - since > idle:
+        if child.still_for() > idle:
             return False
         time.sleep(0.02)
     return True
@@ -354,8 +366,9 @@ class Supervisor:
         return next((c for c in self.children if c.name == name), None)
 
     def kill(self, name: str, why: str = "stalled") -> None:
-        """SIGKILL a hung process (the coordinator reported it stalled; the coordinator: its
-        hub stopped answering while its process lives)."""
+        """SIGKILL a hung process (a module or the recorder: the coordinator reported it
+        stalled; the coordinator: its hub stopped answering while its process lives, or its
+        main thread did not run)."""
         ch = self.current(name)
         if ch is not None and not ch.killed and ch.alive():
             ch.signal(signal.SIGKILL)

@@ -63,9 +63,12 @@ GRACE = 15.0
 RECORDER_GRACE = 300.0
 """... and the recorder, which may still be working through its backlog (measured: 26 s
 behind the run at 16 modules on 2 cores; stopped after 15 s, it lost the last 146 steps)."""
-HUNG_RECORDER = 5.0
-"""Wall seconds the recorder may use no CPU while the launcher waits for it to finish (it is
-draining and writing then) before it is taken for hung and killed: its recording is cut."""
+HUNG_STILL = 5.0
+"""Wall seconds a process's main thread may not run (:meth:`Child.still_for`: stopped, or
+blocked in a deadlock; its longest honest wait, a resuming coordinator's status query, is
+3 s) before the launcher takes it for hung and kills it: the coordinator while the run goes
+(it is then restarted like one that died), the recorder while the launcher waits for it to
+finish its recording (which is then cut)."""
 HUNG_HUB = 2.0
 """Wall seconds the coordinator's process may live on after its token went (zenoh's lease:
 its hub stopped answering) before the launcher takes it for hung and kills it — it is then
@@ -159,11 +162,11 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
                     # many seconds on a loaded machine) and exits by itself once the bus is
                     # quiet after 'done': a SIGTERM now would lose the tail of the recording
                     for ch in [ch for ch in children if ch.role == "recorder"]:
-                        if not wait_working(ch, RECORDER_GRACE, HUNG_RECORDER):
+                        if not wait_working(ch, RECORDER_GRACE, HUNG_STILL):
                             ch.signal(signal.SIGKILL)
                             hung_recorder = True
-                            err.print(f"artpark-swarm up: the recorder used no CPU for "
-                                      f"{HUNG_RECORDER:g} s after the run (hung): killed; its "
+                            err.print(f"artpark-swarm up: the recorder did not run for "
+                                      f"{HUNG_STILL:g} s after the run (hung): killed; its "
                                       f"recording is cut", markup=False, soft_wrap=True)
             finally:
                 stop_children(children)
@@ -362,6 +365,9 @@ def watch(coord: Child, listener: Listener | None, progress: Progress, stop: Sto
                 if (lost is not None and progress.done is None and lost > coord.started
                         and time.time() - lost > HUNG_HUB and coord.alive()):
                     sup.kill("coordinator", "hung (its hub stopped answering)")
+                if (progress.started and progress.done is None and coord.alive()
+                        and coord.still_for() > HUNG_STILL):
+                    sup.kill("coordinator", f"hung (it did not run for {HUNG_STILL:g} s)")
                 if progress.done is not None and done_at is None:
                     done_at = time.monotonic()
                 if done_at is not None and time.monotonic() - done_at > DONE_EXIT:

@@ -302,7 +302,7 @@ def test_waiting_for_a_child_to_finish_tells_a_working_one_from_a_hung_one(tmp_p
         assert not busy.alive()
         hung.signal(signal.SIGSTOP)
         t0 = time.monotonic()
-        assert not wait_working(hung, 60.0, idle=0.5)  # no CPU for 0.5 s: hung, still there
+        assert not wait_working(hung, 60.0, idle=0.5)  # not run for 0.5 s: hung, still there
         assert time.monotonic() - t0 < 30.0 and hung.alive()
     finally:
         for ch in (busy, hung):

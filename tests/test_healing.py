@@ -352,10 +352,12 @@ def test_a_killed_coordinator_is_restarted_and_takes_the_run_over(tmp_path: Path
 def test_a_hung_coordinator_is_killed_by_its_launcher_and_restarted_and_takes_the_run_over(
         tmp_path: Path) -> None:
     """The coordinator hangs mid-run (SIGSTOP: its process lives, its hub stops answering):
-    zenoh's lease ends every session to it, the launcher sees its token go while its process
-    lives, kills it and restarts it, and the new one takes the run over. (Before, nothing
-    noticed: the members gave up on the hub, were restarted until their restarts ran out, and
-    the run never ended.)"""
+    the launcher sees its main thread not run for ``HUNG_STILL`` s (before zenoh's lease would
+    end its sessions and take its token), kills it and restarts it, and the new one takes the
+    run over. (Before, nothing noticed: the members gave up on the hub, were restarted until
+    their restarts ran out, and the run never ended.)"""
+    from artpark_swarm.up import HUNG_STILL
+
     report = chaos(tmp_path, "--kill", "coordinator", "--hang", "--restart", "on-failure",
                    "--window", "2s,6s")
     (trial,) = report["trials"]
@@ -364,7 +366,8 @@ def test_a_hung_coordinator_is_killed_by_its_launcher_and_restarted_and_takes_th
     assert trial["outcome"] == "full" and trial["restarts"] == 1
     assert kill["recovery_via"] == "resumed"
     up_err = (Path(trial["run_dir"]) / "up.err").read_text()
-    assert up_err.count("coordinator hung (its hub stopped answering): killed") == 1
+    assert up_err.count(f"coordinator hung (it did not run for {HUNG_STILL:g} s): killed") == 1
+    assert "coordinator hung (its hub stopped answering)" not in up_err  # (sooner than that)
     assert len(summary_of(trial)["resumes"]) == 1
     table = (tmp_path / "out" / "table.txt").read_text()
     assert "hung (sim time)" in table and "1/1 hung" in table and "killed" not in table
@@ -375,12 +378,12 @@ def test_a_coordinator_and_a_recorder_that_hang_after_done_are_killed_and_the_ru
     """The coordinator and the recorder hang once the coordinator has said ``done`` (SIGSTOP
     while it waits for the others to leave, and the recorder finishes its recording): the
     launcher kills the coordinator when it is still there ``DONE_EXIT`` s after ``done`` (not
-    restarted: the result is in), then the recorder once it has used no CPU for
-    ``HUNG_RECORDER`` s while the launcher waits for it — a ``recording`` fault, exit 1, the
+    restarted: the result is in), then the recorder once its main thread has not run for
+    ``HUNG_STILL`` s while the launcher waits for it — a ``recording`` fault, exit 1, the
     cut file repaired — and ends the run with the result it had, nothing left running.
     (Before, ``up`` waited for the coordinator for ever, and for a hung recorder 300 s.)"""
     from artpark_swarm.chaos import verify_recording
-    from artpark_swarm.up import DONE_EXIT, GRACE, HUNG_RECORDER
+    from artpark_swarm.up import DONE_EXIT, GRACE, HUNG_STILL
 
     data = yaml.safe_load((ROOT / "configs" / "3mod.yaml").read_text())
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
@@ -414,8 +417,8 @@ def test_a_coordinator_and_a_recorder_that_hang_after_done_are_killed_and_the_ru
     assert summary["full_chain"]
     assert ("recorder", "recording") in {(f["module"], f["kind"]) for f in summary["faults"]}
     assert f"coordinator still there {DONE_EXIT:g} s after done: killed" in stderr
-    assert f"the recorder used no CPU for {HUNG_RECORDER:g} s after the run (hung)" in stderr
-    assert DONE_EXIT + HUNG_RECORDER - 1 < took < DONE_EXIT + GRACE + HUNG_RECORDER + 30
+    assert f"the recorder did not run for {HUNG_STILL:g} s after the run (hung)" in stderr
+    assert DONE_EXIT + HUNG_STILL - 1 < took < DONE_EXIT + GRACE + HUNG_STILL + 30
     assert processes_of(out) == []
     run = json.loads((out / "run.json").read_text())
     names = [p["name"] for p in run["processes"]]
@@ -472,8 +475,8 @@ def test_a_hung_recorder_is_stalled_killed_and_followed_by_one_that_continues(
     # missing: what it had taken but not written at the hang, and the recorder_lag steps the
     # clock ran on without it; the new recorder has every step after those
     hang_step = round(kill["sim_time"] / 0.05)
-    pace = trial["steps"] / trial["loop_wall_time"]
-    unwritten = math.ceil(pace * 2 * FLUSH_EVERY) + 2
+    pace = trial["steps"] / (trial["loop_wall_time"] - kill["recovery_s"])  # (not held)
+    unwritten = RECORDER_LAG + math.ceil(pace * 2 * FLUSH_EVERY) + 2
     ranges = trial["steps_missing_ranges"]
     assert ranges and max(b for _, b in ranges) <= hang_step + RECORDER_LAG + 10, trial
     assert min(a for a, _ in ranges) >= hang_step - unwritten, (unwritten, trial)
