@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -260,17 +261,31 @@ def test_a_member_that_cannot_join_fails_the_run_at_once(tmp_path, launched):
         assert not pid_alive(pid)
 
 
-def test_a_child_is_reaped_with_its_exit_code_and_the_cpu_it_used(tmp_path):
+@contextmanager
+def running_children(tmp_path: Path, *scripts: tuple[str, str]) -> Iterator[list[Child]]:
+    """Children (role, ``python -c`` script) in process groups of their own, sharing one log;
+    whoever still runs afterwards is killed and reaped."""
     log = open(tmp_path / "c.log", "wb")  # noqa: SIM115 - closed below
+    children = [Child(role, f"m{i}" if role == "module" else None,
+                      f"m{i}" if role == "module" else role,
+                      subprocess.Popen([sys.executable, "-c", script], stdout=log,
+                                       process_group=0), log, tmp_path / "c.log")
+                for i, (role, script) in enumerate(scripts, 1)]
+    try:
+        yield children
+    finally:
+        for ch in children:
+            if ch.alive():
+                os.killpg(ch.pid, signal.SIGKILL)
+                ch.wait(30.0)
+        log.close()
+
+
+def test_a_child_is_reaped_with_its_exit_code_and_the_cpu_it_used(tmp_path):
     burn = ("import sys, time\nwhile time.process_time() < 0.3:\n    pass\n"
             "sys.exit(3)")
-    busy = Child("module", "m1", "m1", subprocess.Popen([sys.executable, "-c", burn],
-                                                      stdout=log, process_group=0),
-                 log, tmp_path / "c.log")
-    idle = Child("module", "m2", "m2", subprocess.Popen(
-        [sys.executable, "-c", "import time; time.sleep(60)"], stdout=log, process_group=0),
-        log, tmp_path / "c.log")
-    try:
+    with running_children(tmp_path, ("module", burn),
+                          ("module", "import time; time.sleep(60)")) as (busy, idle):
         assert busy.cpu_now() is not None  # while it runs: from /proc
         assert busy.wait(30.0) and not busy.alive()
         assert busy.popen.returncode == 3
@@ -280,36 +295,18 @@ def test_a_child_is_reaped_with_its_exit_code_and_the_cpu_it_used(tmp_path):
         idle.signal(signal.SIGKILL)
         assert idle.wait(30.0)
         assert idle.popen.returncode == -signal.SIGKILL and idle.cpu is not None
-    finally:
-        for ch in (busy, idle):
-            if ch.alive():
-                os.killpg(ch.pid, signal.SIGKILL)
-                ch.wait(30.0)
-        log.close()
 
 
 def test_waiting_for_a_child_to_finish_tells_a_working_one_from_a_hung_one(tmp_path):
-    log = open(tmp_path / "c.log", "wb")  # noqa: SIM115 - closed below
-    burn = "import time\nwhile time.process_time() < 1.0:\n    pass\n"
-    busy = Child("recorder", None, "recorder", subprocess.Popen([sys.executable, "-c", burn],
-                                                              stdout=log, process_group=0),
-                 log, tmp_path / "c.log")
-    hung = Child("recorder", None, "recorder", subprocess.Popen(
-        [sys.executable, "-c", burn.replace("1.0", "60.0")], stdout=log, process_group=0),
-        log, tmp_path / "c.log")
-    try:
+    burn = "import time\nwhile time.process_time() < {}:\n    pass\n"
+    with running_children(tmp_path, ("recorder", burn.format(1.0)),
+                          ("recorder", burn.format(60.0))) as (busy, hung):
         assert wait_working(busy, 60.0, idle=0.5)  # it worked until it exited
         assert not busy.alive()
         hung.signal(signal.SIGSTOP)
         t0 = time.monotonic()
         assert not wait_working(hung, 60.0, idle=0.5)  # not run for 0.5 s: hung, still there
         assert time.monotonic() - t0 < 30.0 and hung.alive()
-    finally:
-        for ch in (busy, hung):
-            if ch.alive():
-                os.killpg(ch.pid, signal.SIGKILL)
-                ch.wait(30.0)
-        log.close()
 
 
 def test_the_cpu_account_splits_start_up_from_stepping(tmp_path):
