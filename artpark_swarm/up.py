@@ -118,7 +118,6 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     run_info: dict[str, Any] = {}
     listener: list[Listener] = []
     cpu_marks: dict[str, float] = {}
-    hung_recorder = False
     secrets = make_secrets(config, run_dir)
     recording_id = str(uuid.uuid4())
 
@@ -164,7 +163,6 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
                     for ch in [ch for ch in children if ch.role == "recorder"]:
                         if not wait_working(ch, RECORDER_GRACE, HUNG_STILL):
                             ch.signal(signal.SIGKILL)
-                            hung_recorder = True
                             err.print(f"artpark-swarm up: the recorder did not run for "
                                       f"{HUNG_STILL:g} s after the run (hung): killed; its "
                                       f"recording is cut", markup=False, soft_wrap=True)
@@ -192,7 +190,8 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
         reason = f"{failed.name} failed before the start"
     else:
         reason = "no result"
-    recording_lost = hung_recorder or (sup is not None and "recorder" in sup.lost)
+    recording_lost = sup is not None and ("recorder" in sup.lost or (
+        not interrupted and last_cut(sup)))
     if sup is not None and sup.cut:
         unsound = check_recordings(sup.cut, err)
         recording_lost = recording_lost or bool(unsound)
@@ -424,6 +423,15 @@ def open_listener(config: SwarmConfig, credentials: Path, coordinator: Child, st
                 return None
             if time.monotonic() > deadline:
                 raise
+
+
+def last_cut(sup: Supervisor) -> bool:
+    """Whether the run's last recorder ended cut (killed, or an error exit: its file has no
+    footer) with no recorder after it to continue the recording: one lost once the run was
+    over, whose unwritten tail is gone."""
+    last = sup.current("recorder")
+    return (last is not None and isinstance(last.spec, RecorderLaunch)
+            and last.spec.rrd in sup.cut)
 
 
 def failed_before_start(children: list[Child], progress: Progress) -> Child | None:

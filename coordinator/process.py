@@ -471,7 +471,9 @@ class Coordinator:
                                {"duration": sim.duration})
                 break
             k += 1
-        # the recorder takes the last Tick before done (a hung one is stalled, and replaced)
+        # the recorder takes the last Tick before done (a hung one is stalled, and replaced;
+        # a lost one is waited for): a recorder lost after done loses its unwritten tail
+        self.hold_for_recorder(k, k * period, builder, live)
         self.wait_for_recorder(k, k * period, builder, live, lag=0)
         sc = self.scenario
         result = builder.result(k + 1, k * period, reason, assembled=sc.assembled, ok=sc.ok,
