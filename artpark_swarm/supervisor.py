@@ -66,7 +66,7 @@ class Child:
     """CPU seconds it had used when the run got under way (its start-up; None: not taken)"""
     killed: bool = False
     """SIGKILLed as hung (:meth:`Supervisor.kill`)"""
-    ran: tuple[int | None, float] | None = None
+    ran: tuple[int, float] | None = None
     """(its main thread's run time [ns], the monotonic time it was last seen to change)"""
 
     def record(self) -> dict[str, object]:

@@ -218,20 +218,22 @@ class Coordinator:
         written yet is then bounded. A recorder that does not catch up in that time is let be
         (once). One that takes no Tick for ``sim.step_timeout`` meanwhile is hung: a
         ``stalled`` fault (its launcher kills it, and restarts it); once it is gone the clock
-        holds for a recorder to come back (:meth:`hold_for_recorder`), in this step."""
+        holds for a recorder to come back (:meth:`hold_for_recorder`), in this step, as it does
+        first for one lost before."""
+        self.hold_for_recorder(k, t, builder, live)
         sup = self.config.supervision
         lag = sup.recorder_lag if lag is None else lag
-        heard = [self.hub.recorder_progress(), time.monotonic(), False]
-        """[the last progress, when it last changed, stalled said]"""
+        heard, since, stalled = self.hub.recorder_progress(), time.monotonic(), False
 
         def behind() -> bool:
+            nonlocal heard, since, stalled
             if RECORDER not in self.hub.members:
                 return False
             step, now = self.hub.recorder_progress(), time.monotonic()
-            if step != heard[0]:
-                heard[:2] = step, now
-            elif not heard[2] and now - heard[1] > self.config.sim.step_timeout:
-                heard[2] = True
+            if step != heard:
+                heard, since = step, now
+            elif not stalled and now - since > self.config.sim.step_timeout:
+                stalled = True
                 self.publish(k, builder, builder.fault(
                     RECORDER, t, "stalled", f"the recorder took no Tick for "
                     f"{self.config.sim.step_timeout:g} s (at step {step} of {k})"))
@@ -405,7 +407,6 @@ class Coordinator:
         got: dict[str, ModuleState] = {}
         while True:
             t = k * period
-            self.hold_for_recorder(k, t, builder, live)
             self.wait_for_recorder(k, t, builder, live)
             live |= self.joining
             self.joining.clear()
@@ -473,7 +474,6 @@ class Coordinator:
             k += 1
         # the recorder takes the last Tick before done (a hung one is stalled, and replaced;
         # a lost one is waited for): a recorder lost after done loses its unwritten tail
-        self.hold_for_recorder(k, k * period, builder, live)
         self.wait_for_recorder(k, k * period, builder, live, lag=0)
         sc = self.scenario
         result = builder.result(k + 1, k * period, reason, assembled=sc.assembled, ok=sc.ok,
