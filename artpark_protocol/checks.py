@@ -311,7 +311,7 @@ def _event(msg: Event, b: Bounds) -> None:
                                      f"its sender's")
     if len(msg.text) > MAX_TEXT:
         raise Rejected(OUT_OF_RANGE, f"{_who(msg)}: text of {len(msg.text)} characters")
-    if msg.module == COORDINATOR and msg.kind == "done":
+    if msg.ends_run:
         _done(msg, b)
     if msg.module == COORDINATOR and msg.kind == "collision":
         _collision(msg, b)

@@ -24,7 +24,7 @@ from pydantic import (
 )
 
 from artpark_protocol import keys
-from artpark_protocol.ids import ID_PATTERN, MAX_MODULES
+from artpark_protocol.ids import COORDINATOR, ID_PATTERN, MAX_MODULES
 
 # ---------------------------------------------------------------------------------------------
 # NaN-tolerant floats: NaN <-> JSON null
@@ -329,6 +329,11 @@ class Event(Header):
     kind: str
     text: str = ""
     data: dict[str, Any] = Field(default_factory=dict)
+
+    @property
+    def ends_run(self) -> bool:
+        """The coordinator's ``done``: the run is over."""
+        return self.module == COORDINATOR and self.kind == "done"
 
 
 MAX_VIA = 4

@@ -231,7 +231,8 @@ class _Recorder:
                                    f"{msg.step} (the steps before are in the run's earlier "
                                    "recording files)")
             elif self.clock.waiting:
-                if not _is_done(msg):  # (done ends the run: it may come before any tick)
+                # (done ends the run: it may come before any tick)
+                if not (isinstance(msg, Event) and msg.ends_run):
                     self.drops.drop(key, "before the first tick a resumed recorder hears",
                                     kind="before_resume")
                     return
@@ -243,7 +244,7 @@ class _Recorder:
         self.count += 1
         self.paths.add(msg)
         _log_message(self.rlog, msg, self.log)
-        if _is_done(msg):
+        if isinstance(msg, Event) and msg.ends_run:
             self.done_at = now
 
     def on_coordinator(self, present: bool, now: float) -> None:
@@ -272,11 +273,6 @@ class _Recorder:
                        "recording closed", self.hub_timeout, step)
         self.rlog.note(step, self.sim_time, f"coordinator not back after {self.hub_timeout:g} "
                        f"s: the recording ends at step {step}", error=True)
-
-
-def _is_done(msg: object) -> bool:
-    """The coordinator's ``done``: the run is over."""
-    return isinstance(msg, Event) and msg.module == COORDINATOR and msg.kind == "done"
 
 
 def _write_trajectories(paths: TrajectoryTable, path: Path, log: logging.Logger, *,
