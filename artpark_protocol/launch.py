@@ -23,6 +23,10 @@ from artpark_protocol.errors import UserError
 from artpark_protocol.ids import ID_PATTERN
 from artpark_protocol.runtime import setup_logging
 
+LEAVE_TIMEOUT = 10.0
+"""Wall seconds the coordinator, after ``done``, waits for the others to leave (its
+supervisor gives it that and more to exit before it takes it for hung)."""
+
 
 class _Launch(BaseModel):
     model_config = ConfigDict(extra="forbid")

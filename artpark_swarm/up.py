@@ -39,7 +39,7 @@ from typing import Any
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.errors import UserError
 from artpark_protocol.ids import COORDINATOR, LAUNCHER
-from artpark_protocol.launch import CoordinatorLaunch, Launch, RecorderLaunch
+from artpark_protocol.launch import LEAVE_TIMEOUT, CoordinatorLaunch, Launch, RecorderLaunch
 from artpark_protocol.messages import FaultRecord, RunResult
 from artpark_protocol.runtime import StopFlag, write_json
 from artpark_swarm.progress import EVENT_LINES, Listener, Progress
@@ -56,7 +56,6 @@ from artpark_swarm.supervisor import (
     wait_all,
     wait_working,
 )
-from coordinator.process import LEAVE_TIMEOUT
 
 GRACE = 15.0
 """Wall seconds the others get to exit once the coordinator has ended."""

@@ -30,6 +30,7 @@ from collections.abc import Callable, Mapping
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.ids import COORDINATOR, LAUNCHER, RECORDER
 from artpark_protocol.keys import KeySpace
+from artpark_protocol.launch import LEAVE_TIMEOUT
 from artpark_protocol.messages import (
     Assignment,
     FaultRecord,
@@ -48,8 +49,6 @@ from coordinator.chain import Action, ChainBuilder
 from coordinator.hub import Hub
 from coordinator.scenario import Scenario
 
-LEAVE_TIMEOUT = 10.0
-"""Wall seconds the coordinator, after ``done``, waits for the others to leave."""
 SETTLE = 3.0
 """Wall seconds a resuming coordinator waits, after the first status reply, for the modules
 still reconnecting."""

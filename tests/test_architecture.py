@@ -9,6 +9,8 @@ each other, directly or round a longer cycle; the core stays pure.
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -146,3 +148,16 @@ def test_a_modules_robot_side_never_sees_the_truth():
     assert "artpark_core.arrival" in EDGES["modules.robot"]
     assert not set(EDGES["artpark_core.arrival"]) & {"artpark_core.dock", "artpark_core.plant",
                                                      "artpark_core.kinematics"}
+
+
+def test_the_launcher_loads_no_process_before_it_starts_them():
+    # `up` starts the processes; importing one (the coordinator pulls scipy.optimize in for its
+    # plan, the recorder rerun) cost every run half a second of the launcher's before anything
+    # started (measured: its start-up 1.03-1.37 s of CPU with the coordinator's import, 0.74-0.87
+    # without)
+    code = ("import sys; import artpark_swarm.cli as c; c.build_parser(); import artpark_swarm.up; "
+            "print(' '.join(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('coordinator', 'modules', 'scipy', 'rerun', 'matplotlib'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, cwd=ROOT, check=True).stdout.split()
+    assert out == []
