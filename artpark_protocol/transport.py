@@ -31,6 +31,13 @@ if TYPE_CHECKING:
 
     from artpark_protocol.config import ZenohSettings
 
+CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 2}
+"""How often a member tries the hub again while it cannot reach it — at its start, before the
+hub listens, and after the hub is lost until a new one is up: every 50 ms at first, every 200 ms
+at most. zenoh's default (1 s, doubling up to 4 s) left a member up to seconds behind a hub that
+had come up (measured, a coordinator killed mid-run on ``configs/3mod.yaml``: the run resumed
+3.04-3.07 s after the kill, 2.03-2.37 s with these)."""
+
 
 def zenoh_config(
     zcfg: ZenohSettings, *, hub: bool = False, connect: list[str] | None = None,
@@ -86,6 +93,7 @@ def zenoh_config(
         put("listen/endpoints", [] if zcfg.mode == "client" else list(zcfg.peer_listen))
         put("connect/endpoints", list(connect or zcfg.connect or zcfg.listen))
         put("connect/timeout_ms", int(zcfg.connect_timeout * 1000))
+        put("connect/retry", CONNECT_RETRY)
         put("connect/exit_on_failure", True)
     base.insert_json5("scouting/multicast/enabled", "false")
     put("scouting/gossip/enabled", True)

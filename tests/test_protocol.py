@@ -234,10 +234,17 @@ def test_zenoh_config_is_loopback_only_without_multicast():
 
 def test_native_json5_file_is_the_base(tmp_path):
     f = tmp_path / "z.json5"
-    f.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:18001"] } }')
+    f.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:18001"], '
+                 'retry: { period_init_ms: 3000, period_max_ms: 9000, '
+                 'period_increase_factor: 3 } } }')
     c = zenoh_config(ZenohSettings(json5=f))
     assert json.loads(c.get_json("connect/endpoints")) == ["tcp/127.0.0.1:18001"]  # file wins
+    assert json.loads(c.get_json("connect/retry"))["period_init_ms"] == 3000
     assert json.loads(c.get_json("scouting/multicast/enabled")) is False  # ours where unset
+    # without a file a member tries a hub it cannot reach again far sooner than zenoh would
+    # (its default: after 1 s, doubling up to 4 s; it leaves the key unset)
+    ours = json.loads(zenoh_config(ZenohSettings()).get_json("connect/retry"))
+    assert ours["period_max_ms"] < 1000
 
 
 def test_a_native_file_cannot_switch_multicast_scouting_on(tmp_path):
