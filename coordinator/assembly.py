@@ -14,7 +14,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from artpark_core.avoidance import cover, cover_centres
 from artpark_core.kinematics import compose, relative, slot_poses
@@ -85,6 +84,8 @@ def least_travel(modules: Sequence[str], q: Mapping[str, np.ndarray], goal: np.n
     """``modules`` assigned one each to the goals (len(modules), ≥2) by least total straight-line
     travel of their P (:func:`scipy.optimize.linear_sum_assignment`): the module of each goal,
     in goal order, and the total [m]."""
+    from scipy.optimize import linear_sum_assignment  # (0.4 s to load: when first needed)
+
     pos = np.array([np.asarray(q[m], dtype=float)[:2] for m in modules])
     cost = travel_cost(pos, goal)
     rows, cols = linear_sum_assignment(cost)

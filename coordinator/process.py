@@ -381,6 +381,10 @@ class Coordinator:
             for m in sorted(builder.gone - builder.lost):
                 self.gone(k, k * period, builder, m, "left", f"{m} did not come back")
         else:
+            # planned from the config's start poses while the members start up (the plan's
+            # least-travel assignment loads scipy.optimize: a resuming coordinator needs it
+            # only when it plans anew)
+            scenario = Scenario(self.config)
             missing = self.wait_for_members()
             if missing:
                 what = "interrupted" if self.stop else (
@@ -393,7 +397,7 @@ class Coordinator:
                                   error=what)
                 self.hub.event(0, "timeout", what, {"missing": missing})
                 return result, 130 if self.stop else 1
-            self.scenario = Scenario(self.config)
+            self.scenario = scenario
             builder = self.scenario.builder
             self.log.info("chain plan: %s", " <- ".join(builder.order))
             self.publish_chain(0, builder)

@@ -150,14 +150,30 @@ def test_a_modules_robot_side_never_sees_the_truth():
                                                      "artpark_core.kinematics"}
 
 
+def loaded_after(code: str, roots: tuple[str, ...]) -> list[str]:
+    """The modules under ``roots`` that a fresh interpreter has loaded after running ``code``."""
+    probe = (f"{code}; import sys; print(' '.join(sorted(m for m in sys.modules "
+             f"if m.split('.')[0] in {roots!r})))")
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          timeout=60, cwd=ROOT, check=True).stdout.split()
+
+
+def test_a_coordinator_loads_scipy_only_to_plan():
+    # a restarted coordinator takes the plan over and does not plan: scipy.optimize (0.4 s to
+    # load here) is loaded by the first plan (measured, a coordinator killed mid-run on
+    # configs/3mod.yaml: the run resumed after 2.03-2.37 s with it loaded at start, 1.43-1.77 s
+    # without)
+    assert loaded_after("import coordinator.process", ("scipy",)) == []
+    assert "scipy.optimize" in loaded_after(
+        "import numpy as np; from coordinator.assembly import least_travel; "
+        "least_travel(['a', 'b'], {'a': np.zeros(3), 'b': np.ones(3)}, np.zeros((2, 3)))",
+        ("scipy",))
+
+
 def test_the_launcher_loads_no_process_before_it_starts_them():
     # `up` starts the processes; importing one (the coordinator pulls scipy.optimize in for its
     # plan, the recorder rerun) cost every run half a second of the launcher's before anything
     # started (measured: its start-up 1.03-1.37 s of CPU with the coordinator's import, 0.74-0.87
     # without)
-    code = ("import sys; import artpark_swarm.cli as c; c.build_parser(); import artpark_swarm.up; "
-            "print(' '.join(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('coordinator', 'modules', 'scipy', 'rerun', 'matplotlib'))))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, cwd=ROOT, check=True).stdout.split()
-    assert out == []
+    assert loaded_after("import artpark_swarm.cli as c; c.build_parser(); import artpark_swarm.up",
+                        ("coordinator", "modules", "scipy", "rerun", "matplotlib")) == []
