@@ -1,8 +1,11 @@
 """Start, watch and stop the processes of one run.
 
-Each child is started with :class:`subprocess.Popen` in its own process group (never a fork of
-a process that has opened zenoh or rerun) as ``python -m <package> RUN/launch/<name>.json``
-(:mod:`artpark_protocol.launch`); its stdout and stderr go to ``RUN/logs/<name>.log``.
+Each child runs as ``python -m <package> RUN/launch/<name>.json``
+(:mod:`artpark_protocol.launch`) in its own process group, its stdout and stderr to
+``RUN/logs/<name>.log``: forked by the run's fork server where there is one
+(:mod:`artpark_swarm.forkserver`: its code already imported, never a fork of a process that has
+opened zenoh or rerun), else started with :class:`subprocess.Popen`. Either way it is this
+process's child, watched, signalled and reaped alike.
 :func:`start_swarm` starts the coordinator (the zenoh hub, so first), the recorder and one
 process per module; :func:`stop_children` sends SIGTERM to every live child and SIGKILL to
 whoever is still there at the deadline — no process is left behind. :func:`claim_hub_ports`
@@ -36,6 +39,7 @@ from artpark_protocol.launch import (
     write_launch,
 )
 from artpark_protocol.security import new_credentials, write_credentials, write_dictionary
+from artpark_swarm.forkserver import Forked, ForkServer
 
 TERM_TIMEOUT = 8.0
 """Wall seconds between SIGTERM and SIGKILL."""
@@ -51,7 +55,7 @@ class Child:
     role: str  # coordinator | recorder | module
     module: str | None
     name: str
-    popen: subprocess.Popen[bytes]
+    popen: subprocess.Popen[bytes] | Forked
     log: IO[bytes]
     log_path: Path
     spec: Launch | None = None
@@ -72,7 +76,8 @@ class Child:
     def record(self) -> dict[str, object]:
         """Its entry in ``run.json``'s ``processes``."""
         return {"role": self.role, "module": self.module, "name": self.name, "pid": self.pid,
-                "start": self.started, "end": self.ended,
+                "forked": isinstance(self.popen, Forked), "start": self.started,
+                "end": self.ended,
                 "exit": None if self.ended is None else self.popen.returncode,
                 "cpu": self.cpu, "log": str(self.log_path)}
 
@@ -248,41 +253,50 @@ def last_log_line(child: Child, limit: int = 4096) -> str:
     return (errors or lines or [""])[-1]
 
 
-def start_child(spec: Launch, run_dir: Path, append: bool = False) -> Child:
-    """Write ``spec`` to ``RUN/launch/<name>.json`` and start its process (``append``: a
-    restart, whose output goes on in the same log)."""
+def start_child(spec: Launch, run_dir: Path, append: bool = False,
+                forks: ForkServer | None = None) -> Child:
+    """Write ``spec`` to ``RUN/launch/<name>.json`` and start its process — forked by
+    ``forks`` where it can, else with ``Popen`` (``append``: a restart, whose output goes on in
+    the same log)."""
     module = getattr(spec, "module", None)
     name = module or spec.role
     launch_path = run_dir / "launch" / f"{name}.json"
     write_launch(launch_path, spec)
     log_path = run_dir / "logs" / f"{name}.log"
     log = open(log_path, "ab" if append else "wb")  # noqa: SIM115 - closed once the run is over
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, "-m", PACKAGE_OF_ROLE[spec.role], str(launch_path)],
-                         stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
-                         process_group=0)
+    package = PACKAGE_OF_ROLE[spec.role]
+    p = forks.spawn(package, launch_path, log_path) if forks is not None else None
+    if p is None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen([sys.executable, "-m", package, str(launch_path)],
+                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                             env=env, process_group=0)
     return Child(spec.role, module, name, p, log, log_path, spec, time.time())
 
 
 def start_swarm(config: SwarmConfig, cfg_path: Path, run_dir: Path, children: list[Child],
                 secrets: Secrets, *, spawn: bool, viewer_url: str | None,
-                launcher: bool = True, recording_id: str | None = None) -> None:
+                launcher: bool = True, recording_id: str | None = None,
+                forks: ForkServer | None = None) -> None:
     """Coordinator (hub) first, then the recorder, then the modules, each appended to
     ``children`` as it starts (so that a failure half-way still stops those already running).
     With ``launcher`` the coordinator also waits for the launcher's token before the first step,
     so that the launcher hears the whole run; ``recording_id``: the run's one Rerun recording
-    id (a restarted recorder continues it)."""
+    id (a restarted recorder continues it); ``forks``: the run's fork server."""
     (run_dir / "launch").mkdir(parents=True, exist_ok=True)
     children.append(start_child(CoordinatorLaunch(config=cfg_path, dictionary=secrets.dictionary,
-                                                  wait_for_launcher=launcher), run_dir))
+                                                  wait_for_launcher=launcher), run_dir,
+                                forks=forks))
     children.append(start_child(RecorderLaunch(config=cfg_path, rrd=run_dir / "recording.rrd",
                                                spawn=spawn, viewer_url=viewer_url,
                                                credentials=secrets.of(RECORDER),
-                                               recording_id=recording_id), run_dir))
+                                               recording_id=recording_id), run_dir,
+                                forks=forks))
     for m in config.modules:
         if not m.external:
             children.append(start_child(ModuleLaunch(config=cfg_path, module=m.id,
-                                                     credentials=secrets.of(m.id)), run_dir))
+                                                     credentials=secrets.of(m.id)), run_dir,
+                                        forks=forks))
 
 
 def wait_all(children: list[Child], timeout: float) -> None:
@@ -348,9 +362,12 @@ class Supervisor:
     for ``run.json``.
     """
 
-    def __init__(self, config: SwarmConfig, run_dir: Path, children: list[Child]) -> None:
+    def __init__(self, config: SwarmConfig, run_dir: Path, children: list[Child],
+                 forks: ForkServer | None = None) -> None:
         self.policy = config.supervision
         self.run_dir = run_dir
+        self.forks = forks
+        """the run's fork server, which starts the restarts too"""
         self.children = children
         self.instances: list[Child] = list(children)
         self.restarts: dict[str, int] = {}
@@ -405,7 +422,7 @@ class Supervisor:
             if over:
                 continue
             self.restarts[r.name] = self.restarts.get(r.name, 0) + 1
-            new = start_child(r.spec, self.run_dir, append=True)
+            new = start_child(r.spec, self.run_dir, append=True, forks=self.forks)
             old = self.current(r.name)
             if old is not None:
                 old.log.close()

@@ -42,6 +42,7 @@ from artpark_protocol.ids import COORDINATOR, LAUNCHER
 from artpark_protocol.launch import LEAVE_TIMEOUT, CoordinatorLaunch, Launch, RecorderLaunch
 from artpark_protocol.messages import FaultRecord, RunResult
 from artpark_protocol.runtime import StopFlag, write_json
+from artpark_swarm.forkserver import ForkServer
 from artpark_swarm.progress import EVENT_LINES, Listener, Progress
 from artpark_swarm.recordings import next_recording, recording_files, repair, verify
 from artpark_swarm.summary import CPU_ROLES, build_summary, print_summary, result_of
@@ -119,11 +120,17 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     cpu_marks: dict[str, float] = {}
     secrets = make_secrets(config, run_dir)
     recording_id = str(uuid.uuid4())
+    forks: list[ForkServer] = []
+    forks_cpu: float | None = None
 
     with StopFlag() as stop:
         try:
+            server = ForkServer.start(run_dir)  # (it imports while this goes on)
+            if server is not None:
+                forks.append(server)
             start_swarm(config, cfg_path, run_dir, children, secrets, spawn=spawn,
-                        viewer_url=viewer_url, recording_id=recording_id)
+                        viewer_url=viewer_url, recording_id=recording_id,
+                        forks=server)
             try:  # the coordinator waits for the listener's token before the first step
                 li = open_listener(config, secrets.of(LAUNCHER), children[0], stop)
             except Exception as exc:  # noqa: BLE001 - zenoh.ZError: the run cannot start
@@ -131,7 +138,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
             else:
                 if li is not None:
                     listener.append(li)
-            sup = Supervisor(config, run_dir, children)
+            sup = Supervisor(config, run_dir, children, forks=server)
             run_info = {
                 "swarm": config.swarm, "config": str(config_path), "started": started,
                 "run_dir": str(run_dir), "recording_id": recording_id,
@@ -169,6 +176,8 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
                 stop_children(children)
                 for ch in children:
                     ch.log.close()
+                for server in forks:
+                    forks_cpu = server.close()
     wall = time.monotonic() - t0
     interrupted = bool(stop)
     if sup is not None:
@@ -203,7 +212,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     summary["cpu"] = cpu_use(sup.instances if sup is not None else children,
                              result.steps if result else 0,
                              result.loop_wall_time if result else None,
-                             cpu_marks.get("launcher"))
+                             cpu_marks.get("launcher"), forks_cpu)
     if sup is not None:
         summary["restarts"] = dict(sup.restarts)
     write_json(run_dir / "summary.json", summary)
@@ -294,13 +303,15 @@ def own_cpu() -> float:
 
 
 def cpu_use(children: list[Child], steps: int, loop_wall_time: float | None,
-            launcher_start: float | None) -> dict[str, Any]:
+            launcher_start: float | None, forks_cpu: float | None = None) -> dict[str, Any]:
     """Where the run's CPU went (user + system seconds, all threads): ``start_up``, used by each
     role until the run got under way, and ``stepping``, used after — the coordinator, the
     recorder, the modules (every instance, restarts included: a restart's start-up counts as
     stepping) and this launcher — with their totals and the stepping's ms per step (all
-    processes, and the modules'). ``unknown``: processes whose use is not known (not reaped
-    here); ``stepping_wall``: the coordinator's wall seconds from the first step to the last."""
+    processes, and the modules'). The fork server's (``forks_cpu``: the imports every child
+    shares) counts as the launcher's start-up. ``unknown``: processes whose use is not known
+    (not reaped here); ``stepping_wall``: the coordinator's wall seconds from the first step to
+    the last."""
     start = dict.fromkeys(CPU_ROLES, 0.0)
     after = dict.fromkeys(CPU_ROLES, 0.0)
     unknown = []
@@ -315,6 +326,7 @@ def cpu_use(children: list[Child], steps: int, loop_wall_time: float | None,
     now = own_cpu()
     start["launcher"] = min(launcher_start or 0.0, now)
     after["launcher"] = now - start["launcher"]
+    start["launcher"] += forks_cpu or 0.0
 
     def per_step(seconds: float) -> float | None:
         return round(1000 * seconds / steps, 3) if steps else None

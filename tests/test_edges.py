@@ -171,6 +171,8 @@ PHASES: dict[str, Callable[[int, Path], bool]] = {
     "config": lambda pid, out: "pydantic_core" in maps(pid),
     # the run folder is being made: the hub port is claimed, no child yet
     "run folder": lambda pid, out: (out / "config.json").exists(),
+    # the fork server is starting (it imports the processes' code), no child yet
+    "fork server": lambda pid, out: (out / "logs" / "forkserver.log").exists(),
     # the coordinator has started, the launcher joins the bus, the others are not started
     "coordinator": lambda pid, out: (out / "logs" / "coordinator.log").exists(),
     # every child has started
