@@ -179,7 +179,8 @@ class Listener:
 
     RING = 4096
 
-    def __init__(self, config: SwarmConfig, credentials: Path | None) -> None:
+    def __init__(self, config: SwarmConfig, credentials: Path | None,
+                 telemetry: bool = True) -> None:
         import zenoh
 
         self.keys = KeySpace(config.swarm)
@@ -188,10 +189,13 @@ class Listener:
         self.events = self.session.declare_subscriber(self.keys.coordinator_event,
                                                       zenoh.handlers.FifoChannel(1 << 14))
         # what the table shows, not the clock or the chains' motions: the coordinator's word,
-        # the modules' states, telemetry and events
+        # the modules' states, events and (``telemetry``: for the table's e and heading error,
+        # the largest messages of a step) telemetry
+        chatty = [self.keys.coordinator_all, self.keys.states, self.keys.module_events]
+        if telemetry:
+            chatty.append(self.keys.telemetries)
         self.chatter = [self.session.declare_subscriber(key, zenoh.handlers.RingChannel(self.RING))
-                        for key in (self.keys.coordinator_all, self.keys.states,
-                                    self.keys.telemetries, self.keys.module_events)]
+                        for key in chatty]
         self.token = self.session.liveliness().declare_token(self.keys.alive(LAUNCHER))
         self.hub = self.session.liveliness().declare_subscriber(
             self.keys.alive(COORDINATOR), zenoh.handlers.FifoChannel(64), history=True)

@@ -132,7 +132,8 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
                         viewer_url=viewer_url, recording_id=recording_id,
                         forks=server)
             try:  # the coordinator waits for the listener's token before the first step
-                li = open_listener(config, secrets.of(LAUNCHER), children[0], stop)
+                li = open_listener(config, secrets.of(LAUNCHER), children[0], stop,
+                                   telemetry=err.is_terminal)  # (only the table shows it)
             except Exception as exc:  # noqa: BLE001 - zenoh.ZError: the run cannot start
                 err.print(f"artpark-swarm up: cannot listen on the bus ({exc})", markup=False)
             else:
@@ -415,8 +416,8 @@ def watch(coord: Child, listener: Listener | None, progress: Progress, stop: Sto
     return None
 
 
-def open_listener(config: SwarmConfig, credentials: Path, coordinator: Child, stop: StopFlag
-                  ) -> Listener | None:
+def open_listener(config: SwarmConfig, credentials: Path, coordinator: Child, stop: StopFlag,
+                  telemetry: bool = True) -> Listener | None:
     """The launcher's :class:`Listener`, tried in rounds of :data:`LISTEN_ATTEMPT` while the
     coordinator runs, for up to ``sim.join_timeout`` (a hub may take seconds to come up on a
     loaded machine; the coordinator waits for the launcher as long): None at once when the
@@ -428,7 +429,7 @@ def open_listener(config: SwarmConfig, credentials: Path, coordinator: Child, st
     deadline = time.monotonic() + max(zcfg.connect_timeout, config.sim.join_timeout)
     while True:
         try:
-            return Listener(quick, credentials)
+            return Listener(quick, credentials, telemetry)
         except Exception:
             if not coordinator.alive() or stop:
                 return None

@@ -86,6 +86,42 @@ def test_the_launcher_listens_to_what_its_table_shows_and_not_to_the_clock():
     assert sum(p.drops.kinds.values()) == 1  # the state key's only
 
 
+@pytest.mark.parametrize("telemetry", [True, False])
+def test_the_launcher_hears_telemetry_only_for_a_table(telemetry):
+    """Real zenoh on loopback: telemetry and then a state of m1, again and again, until the
+    state's phase shows; the telemetry's e came with it only to a listener that draws a table
+    (``up`` with a terminal), not to one that prints event lines."""
+    import socket
+    import time
+
+    from artpark_protocol.config import ZenohSettings
+    from artpark_protocol.keys import KeySpace
+    from artpark_protocol.messages import encode
+    from artpark_protocol.transport import open_session
+    from artpark_swarm.progress import Listener
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    cfg = CONFIG.model_copy(update={"zenoh": ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])})
+    keys, p = KeySpace("s"), Progress(cfg)
+    tel = encode(Telemetry(**h("m1", 3), truth=TruthView(e=0.25, heading_error=0.1)))
+    state = encode(ModuleState(**h("m1", 3), q=[0.0, 0.0, 0.0, 0.0], phase="holding"))
+    with open_session(cfg.zenoh, hub=True) as hub:
+        listener = Listener(cfg, None, telemetry=telemetry)
+        try:
+            deadline = time.monotonic() + 10.0
+            while p.rows["m1"].phase != "holding" or (telemetry and math.isnan(p.rows["m1"].e)):
+                assert time.monotonic() < deadline, "nothing within 10 s"
+                hub.put(keys.telemetry("m1"), tel)
+                hub.put(keys.state("m1"), state)
+                time.sleep(0.02)
+                listener.drain(p)
+        finally:
+            listener.close()
+    assert (p.rows["m1"].e == 0.25) if telemetry else math.isnan(p.rows["m1"].e)
+
+
 def test_progress_takes_only_payloads_that_make_sense():
     from artpark_protocol.keys import KeySpace
     from artpark_protocol.messages import encode
