@@ -165,6 +165,17 @@ class DropCounter:
         return f"{self.count} dropped ({kinds})"
 
 
+def process_cpu(pid: int) -> float | None:
+    """CPU seconds (user + system, all its threads) process ``pid`` has used so far, read from
+    ``/proc/<pid>/stat``; None once it has ended (or where there is no ``/proc``)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def write_json(path: Path, data: Any) -> None:
     """Write JSON atomically (a reader never sees half a file)."""
     tmp = path.with_suffix(path.suffix + ".tmp")

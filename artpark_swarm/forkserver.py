@@ -45,6 +45,8 @@ import sys
 import time
 from pathlib import Path
 
+from artpark_protocol.runtime import process_cpu
+
 SERVER = "artpark_swarm.forkserver"
 """The server's module (``python -m``)."""
 
@@ -203,12 +205,7 @@ class ForkServer:
 
     def cpu(self) -> float | None:
         """CPU seconds the server has used so far (``/proc``; None once it has ended)."""
-        try:
-            stat = Path(f"/proc/{self.popen.pid}/stat").read_text()
-        except OSError:
-            return None
-        fields = stat[stat.rindex(")") + 2:].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return process_cpu(self.popen.pid)
 
     def close(self) -> float | None:
         """Stop the server (it exits when its socket closes; killed after

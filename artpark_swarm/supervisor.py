@@ -38,6 +38,7 @@ from artpark_protocol.launch import (
     RecorderLaunch,
     write_launch,
 )
+from artpark_protocol.runtime import process_cpu
 from artpark_protocol.security import new_credentials, write_credentials, write_dictionary
 from artpark_swarm.forkserver import Forked, ForkServer
 
@@ -102,12 +103,7 @@ class Child:
 
     def cpu_now(self) -> float | None:
         """CPU seconds it has used so far (``/proc``; None once it has ended)."""
-        try:
-            stat = Path(f"/proc/{self.popen.pid}/stat").read_text()
-        except OSError:
-            return None
-        fields = stat[stat.rindex(")") + 2:].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return process_cpu(self.popen.pid)
 
     def still_for(self) -> float:
         """Wall seconds its main thread — the one that runs its loop — has not run (the
