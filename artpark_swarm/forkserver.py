@@ -124,11 +124,9 @@ def set_subreaper(on: bool) -> bool:
 class ForkServer:
     """The launcher's end of one fork server (:meth:`start`, :meth:`spawn`, :meth:`close`)."""
 
-    def __init__(self, popen: subprocess.Popen[bytes], sock: socket.socket,
-                 log_path: Path) -> None:
+    def __init__(self, popen: subprocess.Popen[bytes], sock: socket.socket) -> None:
         self.popen = popen
         self.sock = sock
-        self.log_path = log_path
         self.ready = False
         self.broken = False
         self._buffer = b""
@@ -141,9 +139,8 @@ class ForkServer:
         if not set_subreaper(True):
             return None
         ours, theirs = socket.socketpair()
-        log_path = run_dir / "logs" / "forkserver.log"
         try:
-            with open(log_path, "wb") as log:
+            with open(run_dir / "logs" / "forkserver.log", "wb") as log:
                 popen = subprocess.Popen(
                     [sys.executable, "-m", SERVER, str(theirs.fileno()), str(run_dir),
                      " " * (len(str(run_dir)) + TITLE_ROOM)],
@@ -156,7 +153,7 @@ class ForkServer:
             return None
         finally:
             theirs.close()
-        return cls(popen, ours, log_path)
+        return cls(popen, ours)
 
     def _line(self, deadline: float) -> dict[str, object] | None:
         """The server's next message (None: it closed, or nothing came before the deadline)."""

@@ -120,14 +120,12 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     cpu_marks: dict[str, float] = {}
     secrets = make_secrets(config, run_dir)
     recording_id = str(uuid.uuid4())
-    forks: list[ForkServer] = []
+    server: ForkServer | None = None
     forks_cpu: float | None = None
 
     with StopFlag() as stop:
         try:
             server = ForkServer.start(run_dir)  # (it imports while this goes on)
-            if server is not None:
-                forks.append(server)
             start_swarm(config, cfg_path, run_dir, children, secrets, spawn=spawn,
                         viewer_url=viewer_url, recording_id=recording_id,
                         forks=server)
@@ -177,7 +175,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
                 stop_children(children)
                 for ch in children:
                     ch.log.close()
-                for server in forks:
+                if server is not None:
                     forks_cpu = server.close()
     wall = time.monotonic() - t0
     interrupted = bool(stop)
