@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import json
 import math
+import socket
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
 
 import pytest
 from rich.console import Console
 
 from artpark_protocol.config import SwarmConfig
+from artpark_protocol.keys import KeySpace
 from artpark_protocol.messages import (
     Chain,
     CollisionRecord,
@@ -21,8 +27,9 @@ from artpark_protocol.messages import (
     RunResult,
     Telemetry,
     TruthView,
+    encode,
 )
-from artpark_swarm.progress import EVENT_LINES, Progress
+from artpark_swarm.progress import EVENT_LINES, Listener, Progress
 from artpark_swarm.summary import build_summary, print_summary, result_of
 
 CONFIG = SwarmConfig.model_validate({
@@ -45,43 +52,44 @@ def render(table: object) -> str:
 # progress
 
 
-def test_the_launcher_listens_to_what_its_table_shows_and_not_to_the_clock():
-    """Real zenoh on loopback: garbage on a state key reaches the launcher (a drop), garbage on
-    the clock or a motion key does not (the hub forwards it nothing there); a state updates
-    its row."""
-    import socket
-    import time
-
+@contextmanager
+def hub_and_listener(telemetry: bool = True) -> Iterator[tuple[Any, Listener, KeySpace]]:
+    """A hub on a free loopback port and the launcher's listener on it (real zenoh)."""
     from artpark_protocol.config import ZenohSettings
-    from artpark_protocol.keys import KeySpace
-    from artpark_protocol.messages import ModuleState, encode
     from artpark_protocol.transport import open_session
-    from artpark_swarm.progress import Listener
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     cfg = CONFIG.model_copy(update={"zenoh": ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])})
-    keys, p = KeySpace("s"), Progress(cfg)
     with open_session(cfg.zenoh, hub=True) as hub:
-        listener = Listener(cfg, None)
+        listener = Listener(cfg, None, telemetry=telemetry)
         try:
-            state = encode(ModuleState(**h("m1", 3), q=[0.0, 0.0, 0.0, 0.0], phase="holding"))
-            deadline = time.monotonic() + 10.0
-            while p.rows["m1"].phase != "holding":  # until the hub knows its subscriptions
-                assert time.monotonic() < deadline, "no state within 10 s"
-                hub.put(keys.state("m1"), state)
-                time.sleep(0.02)
-                listener.drain(p)
-            for key in (keys.clock, keys.motion("m2"), keys.state("m2")):
-                hub.put(key, b"{not json")
-            deadline = time.monotonic() + 10.0
-            while not p.drops.kinds:
-                assert time.monotonic() < deadline, "the state key's garbage never came"
-                time.sleep(0.02)
-                listener.drain(p)
+            yield hub, listener, KeySpace("s")
         finally:
             listener.close()
+
+
+def test_the_launcher_listens_to_what_its_table_shows_and_not_to_the_clock():
+    """Real zenoh on loopback: garbage on a state key reaches the launcher (a drop), garbage on
+    the clock or a motion key does not (the hub forwards it nothing there); a state updates
+    its row."""
+    p = Progress(CONFIG)
+    with hub_and_listener() as (hub, listener, keys):
+        state = encode(ModuleState(**h("m1", 3), q=[0.0, 0.0, 0.0, 0.0], phase="holding"))
+        deadline = time.monotonic() + 10.0
+        while p.rows["m1"].phase != "holding":  # until the hub knows its subscriptions
+            assert time.monotonic() < deadline, "no state within 10 s"
+            hub.put(keys.state("m1"), state)
+            time.sleep(0.02)
+            listener.drain(p)
+        for key in (keys.clock, keys.motion("m2"), keys.state("m2")):
+            hub.put(key, b"{not json")
+        deadline = time.monotonic() + 10.0
+        while not p.drops.kinds:
+            assert time.monotonic() < deadline, "the state key's garbage never came"
+            time.sleep(0.02)
+            listener.drain(p)
     # the clock's and the motion's garbage went first: had they come, they came before it
     assert sum(p.drops.kinds.values()) == 1  # the state key's only
 
@@ -91,40 +99,21 @@ def test_the_launcher_hears_telemetry_only_for_a_table(telemetry):
     """Real zenoh on loopback: telemetry and then a state of m1, again and again, until the
     state's phase shows; the telemetry's e came with it only to a listener that draws a table
     (``up`` with a terminal), not to one that prints event lines."""
-    import socket
-    import time
-
-    from artpark_protocol.config import ZenohSettings
-    from artpark_protocol.keys import KeySpace
-    from artpark_protocol.messages import encode
-    from artpark_protocol.transport import open_session
-    from artpark_swarm.progress import Listener
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    cfg = CONFIG.model_copy(update={"zenoh": ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"])})
-    keys, p = KeySpace("s"), Progress(cfg)
+    p = Progress(CONFIG)
     tel = encode(Telemetry(**h("m1", 3), truth=TruthView(e=0.25, heading_error=0.1)))
     state = encode(ModuleState(**h("m1", 3), q=[0.0, 0.0, 0.0, 0.0], phase="holding"))
-    with open_session(cfg.zenoh, hub=True) as hub:
-        listener = Listener(cfg, None, telemetry=telemetry)
-        try:
-            deadline = time.monotonic() + 10.0
-            while p.rows["m1"].phase != "holding" or (telemetry and math.isnan(p.rows["m1"].e)):
-                assert time.monotonic() < deadline, "nothing within 10 s"
-                hub.put(keys.telemetry("m1"), tel)
-                hub.put(keys.state("m1"), state)
-                time.sleep(0.02)
-                listener.drain(p)
-        finally:
-            listener.close()
+    with hub_and_listener(telemetry) as (hub, listener, keys):
+        deadline = time.monotonic() + 10.0
+        while p.rows["m1"].phase != "holding" or (telemetry and math.isnan(p.rows["m1"].e)):
+            assert time.monotonic() < deadline, "nothing within 10 s"
+            hub.put(keys.telemetry("m1"), tel)
+            hub.put(keys.state("m1"), state)
+            time.sleep(0.02)
+            listener.drain(p)
     assert (p.rows["m1"].e == 0.25) if telemetry else math.isnan(p.rows["m1"].e)
 
 
 def test_progress_takes_only_payloads_that_make_sense():
-    from artpark_protocol.keys import KeySpace
-    from artpark_protocol.messages import encode
 
     keys = KeySpace("s")
     p = Progress(CONFIG)

@@ -23,7 +23,7 @@ from test_edges import launched, processes_of  # noqa: F401
 from test_swarm import finish, pid_alive, run_pids, swarm_run, wait_for, write_config  # noqa: F401
 
 from artpark_protocol.launch import ModuleLaunch
-from artpark_swarm.forkserver import Forked, ForkServer, retitle
+from artpark_swarm.forkserver import Forked, ForkServer
 from artpark_swarm.supervisor import start_child
 
 PROBE = '''
@@ -158,7 +158,6 @@ def test_retitle_refuses_a_title_longer_than_the_room_it_has():
     first, second = r.stdout.splitlines()
     assert first == "False True"
     assert second == "short\0title"
-    assert retitle  # (the same function the server uses)
 
 
 def test_every_child_of_a_run_is_forked_from_the_server_and_the_launchers_own(
