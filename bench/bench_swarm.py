@@ -1,14 +1,15 @@
 """Benchmark: lockstep swarm steps per second vs the bare zenoh round trip.
 
 One run prints one table. For 3, 8 and 16 modules it starts the real coordinator (the hub) and
-one real module process each (beacon feedback, docking controller), runs a fixed number of
-lockstep steps and takes the coordinator's own wall time of its step loop. The recorder is a
-stand-in (a liveliness token held by this script, which also sends the recorder's progress at
-every tick: no Rerun) unless ``--recorder`` asks for the
-real one, then both are measured. In the same run, the floor: the bare zenoh round trip
-between two processes over the same topology (this script as the hub router, a client process
-echoing), waited for as the swarm processes wait: FIFO channels and a doorbell. The ratio
-is (wall time per lockstep step) / (one round trip): how many bare round trips a step costs.
+one real module process each (beacon feedback, docking controller) — forked by a fork server as
+``up`` starts them (:mod:`artpark_swarm.forkserver`) — runs a fixed number of lockstep steps and
+takes the coordinator's own wall time of its step loop. The recorder is a stand-in (a liveliness
+token held by this script, which also sends the recorder's progress at every tick: no Rerun)
+unless ``--recorder`` asks for the real one, then both are measured. In the same run, the
+floor: the bare zenoh round trip between two processes over the same topology (this script as
+the hub router, a client process echoing), waited for as the swarm processes wait: FIFO channels
+and a doorbell. The ratio is (wall time per lockstep step) / (one round trip): how many bare
+round trips a step costs.
 
 And the floor of the layout itself, per size: ``n`` bare client processes in lockstep with this
 script as the hub. Each step the hub puts a payload of the size of a real Tick carrying ``n``
@@ -62,6 +63,7 @@ from artpark_protocol.messages import (  # noqa: E402
 )
 from artpark_protocol.runtime import Backoff, Doorbell  # noqa: E402
 from artpark_protocol.transport import open_session  # noqa: E402
+from artpark_swarm.forkserver import ForkServer  # noqa: E402
 from artpark_swarm.supervisor import make_secrets, start_child, stop_children  # noqa: E402
 
 
@@ -121,8 +123,9 @@ def lockstep(n: int, steps: int, tmp: Path, real_recorder: bool) -> dict[str, fl
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     (run_dir / "launch").mkdir(exist_ok=True)
     secrets = make_secrets(config, run_dir)
+    server = ForkServer.start(run_dir)  # the children start as ``up`` starts them
     children = [start_child(CoordinatorLaunch(config=cfg_path, dictionary=secrets.dictionary),
-                            run_dir)]
+                            run_dir, forks=server)]
     done: Event | None = None
     try:
         as_recorder = config.zenoh.model_copy(update={"credentials": secrets.of(RECORDER)})
@@ -132,13 +135,14 @@ def lockstep(n: int, steps: int, tmp: Path, real_recorder: bool) -> dict[str, fl
             if real_recorder:
                 children.append(start_child(RecorderLaunch(
                     config=cfg_path, rrd=run_dir / "rec.rrd", credentials=secrets.of(RECORDER)),
-                    run_dir))
+                    run_dir, forks=server))
             else:  # a stand-in: its token, and its progress at every tick (no Rerun)
                 clock = s.declare_subscriber(keys.clock, zenoh.handlers.FifoChannel(1 << 14))
                 progress = s.declare_publisher(keys.progress)
                 token = s.liveliness().declare_token(keys.alive(RECORDER))
             children += [start_child(ModuleLaunch(config=cfg_path, module=m,
-                                                  credentials=secrets.of(m)), run_dir)
+                                                  credentials=secrets.of(m)), run_dir,
+                                     forks=server)
                          for m in config.module_ids]
             deadline = time.monotonic() + 600
             while done is None and children[0].alive() and time.monotonic() < deadline:
@@ -160,6 +164,8 @@ def lockstep(n: int, steps: int, tmp: Path, real_recorder: bool) -> dict[str, fl
         stop_children(children)
         for ch in children:
             ch.log.close()
+        if server is not None:
+            server.close()
     if done is None:
         raise RuntimeError(f"no result from the coordinator; see {run_dir / 'logs'}")
     r = RunResult.model_validate(done.data)
