@@ -79,6 +79,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+DESCRIPTION = ("Simulate teams of center-articulated robot modules that split up, drive "
+               "about and park against each other into one chain: each module its own "
+               "process on a loopback Zenoh bus, every run recorded for the Rerun viewer.")
+"""What ``artpark-swarm --help`` says the command does."""
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error message and exit code 2."""
 
@@ -88,7 +94,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="artpark-swarm", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="artpark-swarm", description=DESCRIPTION)
     sub = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=_Parser
     )

@@ -303,3 +303,17 @@ def test_the_printed_summary_names_chain_docks_and_faults(capsys):
             "counted: m2)") in capsys.readouterr().out
     print_summary(build_summary(CONFIG, None, {}, 1.0, "r.rrd"), "no result")
     assert "NOT assembled: -" in capsys.readouterr().out
+
+
+def test_the_help_says_what_the_tool_does_in_plain_words():
+    """``--help`` of the command and of every subcommand: plain text, no docstring markup."""
+    from artpark_swarm.cli import COMMANDS, build_parser
+
+    parser = build_parser()
+    top = parser.format_help()
+    assert "robot modules" in top and all(name in top for name in COMMANDS)
+    subparsers = parser._subparsers._group_actions[0].choices  # noqa: SLF001 - argparse's own
+    helps = [top] + [subparsers[name].format_help() for name in COMMANDS]
+    for text in helps:
+        for markup in ("``", ":func:", ":data:", ":class:", ":meth:", ":mod:"):
+            assert markup not in text, text
