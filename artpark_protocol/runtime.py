@@ -1,5 +1,5 @@
-"""Small helpers shared by the swarm's processes: stop on signals, polling back-off, drop
-counting, logging, atomic JSON files.
+"""Small helpers shared by the swarm's processes: stop on signals, polling back-off, a watchdog
+for a busy main thread, drop counting, logging, atomic JSON files.
 
 Zenoh samples are received through channels polled with ``try_recv`` in each process's main
 loop (never handled in a callback, DESIGN §5); :class:`Backoff` keeps that loop from burning a
@@ -17,7 +17,9 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -119,6 +121,81 @@ class Backoff:
             time.sleep(0)
         else:
             time.sleep(min(self.cap, 20e-6 * 2 ** min(self._n - 4, 16)))
+
+
+EXIT_BUSY = 3
+"""The exit code of a process that ended itself because its main thread was busy without
+making progress (:class:`Watchdog`): a failure, which a restart may mend."""
+
+
+class Watchdog:
+    """Ends a process whose main thread is busy in an endless loop.
+
+    A daemon thread reads ``progress()`` (any value that changes each time the main loop comes
+    round, e.g. a counter it increments) every ``timeout`` / 5 wall seconds. When it has not
+    changed for ``timeout`` seconds although the watched thread used at least ``busy`` ·
+    ``timeout`` seconds of CPU meanwhile, :meth:`check` gives the watched thread's stack and
+    the thread calls ``on_stuck(stack)`` once — which, in a process, logs it and ends the
+    process (``os._exit(EXIT_BUSY)``). A thread that waits (a sleep, a blocking call, a deadlock)
+    uses no CPU and is not taken for stuck: that is another rule's job. Nor is one that comes
+    round however busy. The watched thread: ``thread`` (a :attr:`threading.Thread.ident`), by
+    default the main thread. A loop that holds the GIL in C code all the while (one huge numpy
+    call) keeps this thread from running at all, and is not caught.
+    """
+
+    def __init__(self, progress: Callable[[], object], timeout: float,
+                 on_stuck: Callable[[str], None], *, busy: float = 0.5,
+                 thread: int | None = None) -> None:
+        self.progress = progress
+        self.timeout = timeout
+        self.busy = busy
+        self.on_stuck = on_stuck
+        self.ident = thread if thread is not None else threading.main_thread().ident
+        self._clock = time.pthread_getcpuclockid(self.ident)
+        self._last: tuple[object, float, float] = (progress(), time.monotonic(), self._cpu())
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _cpu(self) -> float:
+        return time.clock_gettime(self._clock)
+
+    def check(self) -> str | None:
+        """Compare with the last check → the watched thread's stack when it is stuck, else
+        None."""
+        value, now, cpu = self.progress(), time.monotonic(), self._cpu()
+        seen, since, cpu0 = self._last
+        if value != seen:
+            self._last = (value, now, cpu)
+            return None
+        if now - since < self.timeout or cpu - cpu0 < self.busy * self.timeout:
+            return None
+        frame = sys._current_frames().get(self.ident)  # noqa: SLF001 - the one way to see it
+        stack = "".join(traceback.format_stack(frame)) if frame is not None else "(gone)\n"
+        return (f"busy for {now - since:.1f} s ({cpu - cpu0:.1f} s of CPU) without coming "
+                f"round; its stack:\n{stack}")
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.timeout / 5):
+            stuck = self.check()
+            if stuck is not None:
+                self.on_stuck(stuck)
+                return
+
+    def start(self) -> Watchdog:
+        self._thread = threading.Thread(target=self._run, name="watchdog", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+    def __enter__(self) -> Watchdog:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
 
 
 def setup_logging(name: str, level: int = logging.INFO) -> logging.Logger:

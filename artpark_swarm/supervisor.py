@@ -38,7 +38,7 @@ from artpark_protocol.launch import (
     RecorderLaunch,
     write_launch,
 )
-from artpark_protocol.runtime import process_cpu
+from artpark_protocol.runtime import EXIT_BUSY, process_cpu
 from artpark_protocol.security import new_credentials, write_credentials, write_dictionary
 from artpark_swarm.forkserver import Forked, ForkServer
 
@@ -328,14 +328,24 @@ def stop_children(children: list[Child], timeout: float = TERM_TIMEOUT) -> None:
 
 def failed(role: str, code: int | None) -> bool:
     """Whether a process that ended with ``code`` failed (a restart may help): killed by a
-    signal, or — a module or the recorder — an error exit other than 2 (its input was bad: a
-    restart would fail the same way). The coordinator's own exits (0 assembled, 1 not, after
-    its ``done``) are the run's end."""
+    signal, ended by its watchdog (:data:`~artpark_protocol.runtime.EXIT_BUSY`), or — a module
+    or the recorder — an error exit other than 2 (its input was bad: a restart would fail the
+    same way). The coordinator's own exits (0 assembled, 1 not, after its ``done``) are the
+    run's end."""
     if code is None:
         return False
-    if code < 0:
+    if code < 0 or code == EXIT_BUSY:
         return True
     return role != "coordinator" and code not in (0, 2)
+
+
+def ending(name: str, code: int | None) -> str:
+    """How process ``name`` ended (``code``), in words, for the launcher's notes."""
+    if code is not None and code < 0:
+        return f"killed by signal {-code}"
+    if code == EXIT_BUSY:
+        return f"its main thread was busy in an endless loop: its stack is in logs/{name}.log"
+    return f"exit {code}"
 
 
 @dataclass
@@ -403,8 +413,7 @@ class Supervisor:
             if over or not failed(ch.role, code):
                 continue
             n = self.restarts.get(ch.name, 0)
-            how = f"killed by signal {-code}" if code is not None and code < 0 else (
-                f"exit {code}")
+            how = ending(ch.name, code)
             if self.policy.restart == "on-failure" and n < self.policy.max_restarts:
                 delay = self.policy.backoff * 2 ** n
                 self.pending.append(Restart(ch.name, now + delay, respec(ch)))

@@ -70,6 +70,9 @@ class Hub:
         self.sent: dict[str, Assignment] = {}
         """the last assignment sent to each module"""
         self.members: set[str] = set()
+        self.served = 0
+        """times the main loop served the bus (:meth:`membership`, :meth:`serve_resume`), which
+        every one of its loops does each time round: the watchdog's sign of progress"""
         self.drops = DropCounter(log)
         self.bounds = Bounds.of(config)
         self.gate = StateGate(self.bounds)
@@ -109,6 +112,7 @@ class Hub:
         coordinator has it (None before the run), its last assignment, the plan; stamped with
         step ``k``, the last step the swarm has made or is making (a restarted link of a moving
         chain takes its steps again up to it)."""
+        self.served += 1
         while (query := self.resume_q.try_recv()) is not None:
             with query:
                 try:
@@ -145,6 +149,7 @@ class Hub:
 
     def membership(self) -> tuple[list[str], list[str]]:
         """Drain liveliness changes: (joined, left) member ids."""
+        self.served += 1
         joined, left = [], []
         while (s := self.alive.try_recv()) is not None:
             try:

@@ -19,11 +19,17 @@ and the assembly (:mod:`coordinator.chain`, :mod:`coordinator.assembly`).
    SIGTERM/SIGINT: publishes ``done`` (the :class:`~artpark_protocol.messages.RunResult` in its
    data: the one account of the run), waits for the others to leave (it is their hub) and
    closes.
+
+A watchdog thread (:class:`~artpark_protocol.runtime.Watchdog`) ends the process with exit code
+:data:`~artpark_protocol.runtime.EXIT_BUSY`, its main thread's stack in the log, when that
+thread has been busy for :data:`BUSY_TIMEOUT` without serving the bus (an endless loop — in a
+strategy of the user's, say): the launcher then restarts it like one that died.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable, Mapping
 
@@ -42,13 +48,16 @@ from artpark_protocol.messages import (
     chain_ahead,
     rides,
 )
-from artpark_protocol.runtime import Backoff, StopFlag
+from artpark_protocol.runtime import EXIT_BUSY, Backoff, StopFlag, Watchdog
 from artpark_protocol.security import acl_config
 from artpark_protocol.transport import open_session
 from coordinator.chain import Action, ChainBuilder
 from coordinator.hub import Hub
 from coordinator.scenario import Scenario
 
+BUSY_TIMEOUT = 5.0
+"""Wall seconds the main thread may go without serving the bus (:attr:`Hub.served`) while it
+uses at least half of them in CPU, before the watchdog takes it for an endless loop."""
 SETTLE = 3.0
 """Wall seconds a resuming coordinator waits, after the first status reply, for the modules
 still reconnecting."""
@@ -525,8 +534,13 @@ def main(config: SwarmConfig, *, wait_for_launcher: bool = False, resume: bool =
     except zenoh.ZError as exc:
         log.error("cannot open the hub on %s: %s", ", ".join(config.zenoh.listen), exc)
         return 1
+    def stuck(text: str) -> None:
+        log.error("main thread %s", text)
+        os._exit(EXIT_BUSY)  # (no clean-up: it would wait on the main thread)
+
     with session:
         hub = Hub(config, session, log)
+        Watchdog(lambda: hub.served, BUSY_TIMEOUT, stuck).start()  # (a daemon: ends with us)
         coord = Coordinator(config, hub, stop, log, wait_for_launcher, resume)
         try:
             result, code = coord.run()

@@ -29,8 +29,10 @@ from artpark_protocol.messages import (
     TruthView,
     encode,
 )
+from artpark_protocol.runtime import EXIT_BUSY
 from artpark_swarm.progress import EVENT_LINES, Listener, Progress
 from artpark_swarm.summary import build_summary, print_summary, result_of
+from artpark_swarm.supervisor import ending
 
 CONFIG = SwarmConfig.model_validate({
     "swarm": "s",
@@ -317,3 +319,9 @@ def test_the_help_says_what_the_tool_does_in_plain_words():
     for text in helps:
         for markup in ("``", ":func:", ":data:", ":class:", ":meth:", ":mod:"):
             assert markup not in text, text
+
+
+def test_the_launcher_says_how_a_process_ended() -> None:
+    assert ending("m2", -9) == "killed by signal 9" and ending("m2", 1) == "exit 1"
+    assert "endless loop" in ending("coordinator", EXIT_BUSY)
+    assert "logs/coordinator.log" in ending("coordinator", EXIT_BUSY)

@@ -22,6 +22,7 @@ from artpark_core.kinematics import slot_poses, state_in_frame
 from artpark_core.robot import RobotParams
 from artpark_protocol.config import SwarmConfig
 from artpark_protocol.messages import ModuleState
+from artpark_protocol.runtime import EXIT_BUSY
 from artpark_swarm.chaos import draw_kills
 from artpark_swarm.supervisor import failed
 from coordinator.assembly import (
@@ -234,7 +235,8 @@ def test_every_module_lost_is_broken() -> None:
 @pytest.mark.parametrize(("role", "code", "restart"), [
     ("module", -9, True), ("module", 1, True), ("module", 0, False), ("module", 2, False),
     ("recorder", -9, True), ("recorder", 0, False), ("coordinator", -9, True),
-    ("coordinator", 1, False), ("coordinator", 0, False), ("module", None, False)])
+    ("coordinator", 1, False), ("coordinator", 0, False), ("module", None, False),
+    ("coordinator", EXIT_BUSY, True), ("module", EXIT_BUSY, True)])
 def test_what_counts_as_a_failure_worth_a_restart(role: str, code: int | None,
                                                   restart: bool) -> None:
     assert failed(role, code) is restart
@@ -371,6 +373,68 @@ def test_a_hung_coordinator_is_killed_by_its_launcher_and_restarted_and_takes_th
     assert len(summary_of(trial)["resumes"]) == 1
     table = (tmp_path / "out" / "table.txt").read_text()
     assert "hung (sim time)" in table and "1/1 hung" in table and "killed" not in table
+
+
+SPIN_ONCE = """\
+# Made by tests/test_healing.py: the coordinator's step spins in an endless loop once, at the
+# first step at or after 2 s of sim time (the marker file says it did).
+import os
+
+marker = os.environ.get("ARTPARK_SPIN_ONCE")
+if marker:
+    import coordinator.scenario as scenario
+
+    step = scenario.Scenario.step
+
+    def spinning_step(self, k, t, states):
+        if t >= 2.0 and not os.path.exists(marker):
+            open(marker, "w").close()
+            while True:
+                pass
+        return step(self, k, t, states)
+
+    scenario.Scenario.step = spinning_step
+"""
+
+
+def test_a_coordinator_in_an_endless_loop_ends_itself_is_restarted_and_takes_the_run_over(
+        tmp_path: Path) -> None:
+    """The coordinator's main thread spins (its zenoh threads, its token and its hub all live
+    on, so neither of the launcher's rules sees it): its watchdog logs the stack and ends the
+    process, the launcher restarts it and the new one takes the run over."""
+    from coordinator.process import BUSY_TIMEOUT
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(SPIN_ONCE)
+    data = yaml.safe_load((ROOT / "configs" / "3mod.yaml").read_text())
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
+    data["swarm"] = f"spin{os.getpid()}"
+    cfg = tmp_path / "spin.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    out, marker = tmp_path / "run", tmp_path / "spun"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(site), *filter(None, [os.environ.get("PYTHONPATH")])]),
+        "ARTPARK_SPIN_ONCE": str(marker)}
+    try:
+        r = subprocess.run([sys.executable, "-m", "artpark_swarm.cli", "up", str(cfg),
+                            "--json", "--out", str(out)], capture_output=True, text=True,
+                           timeout=240, cwd=ROOT, stdin=subprocess.DEVNULL, env=env)
+        assert processes_of(out) == []
+    finally:
+        for pid in processes_of(out):
+            os.kill(pid, signal.SIGKILL)
+    assert marker.exists()  # it did spin
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert s["assembled"] and s["full_chain"] and s["lost"] == []
+    assert s["restarts"] == {"coordinator": 1} and len(s["resumes"]) == 1
+    assert "coordinator ended (its main thread was busy in an endless loop" in r.stderr
+    log = (out / "logs" / "coordinator.log").read_text()
+    assert log.count("main thread busy for") == 1
+    busy = float(log.split("main thread busy for ")[1].split(" s")[0])
+    assert BUSY_TIMEOUT <= busy < BUSY_TIMEOUT + 2.0
+    assert "in spinning_step" in log  # the stack names the loop
 
 
 def test_a_coordinator_and_a_recorder_that_hang_after_done_are_killed_and_the_run_ends(

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import threading
+import time
 
 import pytest
 
@@ -27,7 +29,7 @@ from artpark_protocol.messages import (
     encode,
     kind_of,
 )
-from artpark_protocol.runtime import DropCounter
+from artpark_protocol.runtime import DropCounter, Watchdog
 from artpark_protocol.transport import zenoh_config
 
 KS = K.KeySpace("s")
@@ -324,3 +326,59 @@ def test_a_loop_that_found_work_sleeps_on_its_bell_at_once_and_polls_only_after_
     bell.rings.append(False)
     backoff.wait()
     assert bell.calls == 4
+
+
+def _wait_for(cond, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def spin_forever_here(flag: threading.Event) -> None:
+    """A thread's endless loop (until ``flag``): what the watchdog is for."""
+    while not flag.is_set():
+        pass
+
+
+@pytest.mark.parametrize("behaviour", ["spins", "sleeps", "spins_coming_round"])
+def test_the_watchdog_takes_only_a_busy_thread_that_no_longer_comes_round(behaviour) -> None:
+    """A thread that burns CPU without coming round is reported, once, with its stack; one that
+    waits (no CPU: another rule's job) or that comes round however busy is not."""
+    rounds = [0]
+    started, release = threading.Event(), threading.Event()
+
+    def work() -> None:
+        started.set()
+        if behaviour == "spins":
+            spin_forever_here(release)
+        elif behaviour == "sleeps":
+            release.wait()
+        else:
+            while not release.is_set():
+                rounds[0] += 1
+                sum(range(1000))
+
+    worker = threading.Thread(target=work, daemon=True)
+    worker.start()
+    assert started.wait(5)
+    reports: list[str] = []
+    with Watchdog(lambda: rounds[0], 0.5, reports.append, thread=worker.ident):
+        if behaviour == "spins":
+            assert _wait_for(lambda: bool(reports))
+            time.sleep(0.5)  # (it would report again within this, were it not once)
+        else:
+            # long enough for several timeouts, and for a spinning thread's CPU to count
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline and not reports:
+                time.sleep(0.05)
+    release.set()
+    worker.join(5)
+    if behaviour == "spins":
+        assert len(reports) == 1
+        assert "without coming round" in reports[0] and "spin_forever_here" in reports[0]
+    else:
+        assert reports == []
+
