@@ -67,8 +67,7 @@ import signal
 import subprocess
 import sys
 import time
-import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args
@@ -80,6 +79,7 @@ from artpark_protocol.errors import UserError
 from artpark_protocol.runtime import write_json
 from artpark_swarm import flags
 from artpark_swarm.argtypes import positive, positive_int
+from artpark_swarm.recordings import missing_ranges, recorded_steps, recording_files
 from artpark_swarm.supervisor import stop_up
 
 KINDS: tuple[str, ...] = ("module", "coordinator", "recorder")
@@ -348,51 +348,6 @@ def outcome_of(summary: dict[str, Any] | None, module_ids: list[str]
     if summary.get("assembled"):
         return "reduced", lost
     return "not assembled", lost
-
-
-def missing_ranges(present: Iterable[int], steps: int) -> list[list[int]]:
-    """The steps 0 .. ``steps`` − 1 not in ``present``, as inclusive ranges ``[a, b]``."""
-    have = set(present)
-    out: list[list[int]] = []
-    for k in range(steps):
-        if k in have:
-            continue
-        if out and out[-1][1] == k - 1:
-            out[-1][1] = k
-        else:
-            out.append([k, k])
-    return out
-
-
-def recordings_of(run_dir: Path) -> list[Path]:
-    """``recording.rrd``, ``recording.1.rrd``, ... of a run folder, in that order."""
-    def order(p: Path) -> tuple[int, str]:
-        m = re.fullmatch(r"recording(?:\.(\d+))?\.rrd", p.name)
-        return (int(m.group(1)) if m and m.group(1) else (0 if m else 1 << 30), p.name)
-
-    return sorted(run_dir.glob("recording*.rrd"), key=order)
-
-
-def recorded_steps(paths: list[Path]) -> tuple[set[int], list[str]]:
-    """Every value on the ``step`` timeline of these recordings (read back with Rerun's own
-    reader), and the errors met (a recording cut short is read as far as it goes)."""
-    from rerun.chunk import RrdReader
-
-    present: set[int] = set()
-    errors: list[str] = []
-    for path in paths:
-        try:
-            with warnings.catch_warnings():  # "no footer": a recording cut short, read anyway
-                warnings.simplefilter("ignore")
-                chunks = list(RrdReader(path).stream())
-            for chunk in chunks:
-                if chunk.is_static or "step" not in chunk.timeline_names:
-                    continue
-                present.update(int(v) for v in chunk.to_record_batch().column("step").to_pylist()
-                               if v is not None)
-        except Exception as exc:  # noqa: BLE001 - rerun's reader raises its own kinds
-            errors.append(f"{path.name}: {' '.join(str(exc).split())[:200]}")
-    return present, errors
 
 
 def verify_recording(path: Path) -> bool:
@@ -748,7 +703,7 @@ def finish_trial(index: int, folder: Path, config: SwarmConfig, kills: list[dict
     outcome, lost = outcome_of(summary, config.module_ids)
     for k in kills:
         k.update(recovery_of(k, procs, watch.seen))
-    files = recordings_of(folder)
+    files = recording_files(folder)
     verified = [{"file": p.name, "verified": verify_recording(p)} for p in files]
     steps, basis = expected_steps(summary, watch.step)
     steps_missing: int | None = None

@@ -6,15 +6,18 @@ one (``resume``, the same recording id) writes ``recording.1.rrd``, then ``recor
 gap). A recorder killed outright (SIGKILL) leaves its file without the footer Rerun's
 ``rrd verify`` asks for: :func:`repair` writes it again, whole, with the footer.
 
-Everything here runs Rerun's own command-line tool (``rerun rrd verify``/``merge``, the binary
-that comes with rerun-sdk) as a child process; nothing imports rerun. Use :func:`repair` only
-on a file whose writer has exited.
+:func:`verify` and :func:`repair` run Rerun's own command-line tool (``rerun rrd verify``/
+``merge``, the binary that comes with rerun-sdk) as a child process; :func:`recorded_steps` reads
+the files with Rerun's reader (imported when called); :func:`missing_ranges` says which steps none
+of them holds. Use :func:`repair` only on a file whose writer has exited.
 """
 
 from __future__ import annotations
 
 import os
 import subprocess
+import warnings
+from collections.abc import Iterable
 from pathlib import Path
 
 from recorder.trajectories import RECORDING, instance_of, table_for
@@ -106,3 +109,39 @@ def repair(path: Path, *, timeout: float = CLI_TIMEOUT) -> bool:
         return False
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def missing_ranges(present: Iterable[int], steps: int) -> list[list[int]]:
+    """The steps 0 .. ``steps`` − 1 not in ``present``, as inclusive ranges ``[a, b]``."""
+    have = set(present)
+    out: list[list[int]] = []
+    for k in range(steps):
+        if k in have:
+            continue
+        if out and out[-1][1] == k - 1:
+            out[-1][1] = k
+        else:
+            out.append([k, k])
+    return out
+
+
+def recorded_steps(paths: list[Path]) -> tuple[set[int], list[str]]:
+    """Every value on the ``step`` timeline of these recordings (read back with Rerun's own
+    reader), and the errors met (a recording cut short is read as far as it goes)."""
+    from rerun.chunk import RrdReader
+
+    present: set[int] = set()
+    errors: list[str] = []
+    for path in paths:
+        try:
+            with warnings.catch_warnings():  # "no footer": a recording cut short, read anyway
+                warnings.simplefilter("ignore")
+                chunks = list(RrdReader(path).stream())
+            for chunk in chunks:
+                if chunk.is_static or "step" not in chunk.timeline_names:
+                    continue
+                present.update(int(v) for v in chunk.to_record_batch().column("step").to_pylist()
+                               if v is not None)
+        except Exception as exc:  # noqa: BLE001 - rerun's reader raises its own kinds
+            errors.append(f"{path.name}: {' '.join(str(exc).split())[:200]}")
+    return present, errors

@@ -121,6 +121,9 @@ def print_summary(summary: dict[str, Any], reason: str) -> None:
     for c in summary.get("collisions", []):
         out.append(f"  collision {c['a']} / {c['b']}: {c['depth'] * 1000:.1f} mm deep at "
                    f"({c['where'][0]:.3f}, {c['where'][1]:.3f}) at {c['sim_time']:.2f} s")
+    for a, b in summary.get("recording_missing", []):
+        what = f"step {a} is" if a == b else f"steps {a}-{b} are"
+        out.append(f"  recording: {what} in no file (what a lost recorder had not written)")
     out.append(f"  {summary['steps']} steps, sim {summary['sim_time']:.2f} s, wall "
                f"{summary['wall_time']:.2f} s ({reason}); recording {summary['recording']}")
     cpu = summary.get("cpu")

@@ -44,7 +44,14 @@ from artpark_protocol.messages import FaultRecord, RunResult
 from artpark_protocol.runtime import StopFlag, write_json
 from artpark_swarm.forkserver import ForkServer
 from artpark_swarm.progress import EVENT_LINES, Listener, Progress
-from artpark_swarm.recordings import next_recording, recording_files, repair, verify
+from artpark_swarm.recordings import (
+    missing_ranges,
+    next_recording,
+    recorded_steps,
+    recording_files,
+    repair,
+    verify,
+)
 from artpark_swarm.summary import CPU_ROLES, build_summary, print_summary, result_of
 from artpark_swarm.supervisor import (
     Child,
@@ -208,6 +215,7 @@ def _run(config: SwarmConfig, config_path: Path, *, out: Path | None, as_json: b
     summary = build_summary(config, result, {ch.module: ch.pid for ch in children if ch.module},
                             wall, str(recording))
     summary["recordings"] = [str(p) for p in recording_files(run_dir)]
+    summary["recording_missing"] = missing_steps(sup, run_dir, result)
     summary["cpu"] = cpu_use(sup.instances if sup is not None else children,
                              result.steps if result else 0,
                              result.loop_wall_time if result else None,
@@ -259,6 +267,19 @@ def respec(run_dir: Path) -> Any:
             return ch.spec.model_copy(update={"rrd": next_recording(run_dir), "resume": True})
         return ch.spec
     return spec_of
+
+
+def missing_steps(sup: Supervisor | None, run_dir: Path, result: RunResult | None
+                  ) -> list[list[int]]:
+    """The steps of the run that no recording file holds, as inclusive ranges — read back from
+    the files (:func:`~artpark_swarm.recordings.recorded_steps`, about a second for a 16-module
+    run's) when a recorder was lost, cut or restarted; else none (one recorder that lived
+    through the run took every Tick: the clock waited for it)."""
+    if sup is None or result is None or not (
+            sup.cut or "recorder" in sup.lost or "recorder" in sup.restarts):
+        return []
+    present, _ = recorded_steps(recording_files(run_dir))
+    return missing_ranges(present, result.steps)
 
 
 def check_recordings(cut: list[Path], err: Any) -> list[Path]:

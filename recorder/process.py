@@ -229,7 +229,8 @@ class _Recorder:
                     self.log.warning("recorder resumed at step %d", msg.step)
                     self.rlog.note(msg.step, msg.sim_time, f"recorder resumed at step "
                                    f"{msg.step} (the steps before are in the run's earlier "
-                                   "recording files)")
+                                   "recording files, but for what the lost recorder had not "
+                                   "written: summary.json, recording_missing)")
             elif self.clock.waiting:
                 # (done ends the run: it may come before any tick)
                 if not (isinstance(msg, Event) and msg.ends_run):

@@ -305,6 +305,11 @@ def test_the_printed_summary_names_chain_docks_and_faults(capsys):
             "counted: m2)") in capsys.readouterr().out
     print_summary(build_summary(CONFIG, None, {}, 1.0, "r.rrd"), "no result")
     assert "NOT assembled: -" in capsys.readouterr().out
+    assert "recording:" not in out  # (none missing: no line)
+    s["recording_missing"] = [[13, 81], [90, 90]]
+    print_summary(s, "assembled")
+    out = capsys.readouterr().out
+    assert "recording: steps 13-81 are in no file" in out and "recording: step 90 is" in out
 
 
 def test_the_help_says_what_the_tool_does_in_plain_words():

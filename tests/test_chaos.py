@@ -23,14 +23,12 @@ from artpark_swarm.chaos import (
     draw_kills,
     expected_steps,
     instances,
-    missing_ranges,
     outcome_of,
     parse_window,
-    recorded_steps,
-    recordings_of,
     recovery_of,
     total,
 )
+from artpark_swarm.recordings import missing_ranges, recorded_steps, recording_files
 
 ROOT = Path(__file__).resolve().parents[1]
 CHAOS_PORTS = range(7800, 7900)
@@ -148,7 +146,7 @@ def test_steps_are_read_back_from_every_recording_of_a_run(tmp_path: Path) -> No
     write_rrd(tmp_path / "recording.1.rrd", [6, 7, 9])
     write_rrd(tmp_path / "recording.10.rrd", [11])
     (tmp_path / "other.rrd").write_bytes(b"")
-    files = recordings_of(tmp_path)
+    files = recording_files(tmp_path)
     assert [f.name for f in files] == ["recording.rrd", "recording.1.rrd", "recording.10.rrd"]
     present, errors = recorded_steps(files)
     assert errors == []
@@ -156,7 +154,7 @@ def test_steps_are_read_back_from_every_recording_of_a_run(tmp_path: Path) -> No
     # a recording cut short (its recorder killed) is read as far as it goes, never raises
     whole = (tmp_path / "recording.rrd").read_bytes()
     (tmp_path / "recording.rrd").write_bytes(whole[: len(whole) * 2 // 3])
-    present, _ = recorded_steps(recordings_of(tmp_path))
+    present, _ = recorded_steps(recording_files(tmp_path))
     assert {6, 7, 9, 11} <= present
 
 

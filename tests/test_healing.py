@@ -515,6 +515,7 @@ def test_a_killed_recorder_is_followed_by_one_that_continues_the_recording(
     pace = trial["steps"] / trial["loop_wall_time"]  # steps per wall second
     lag = RECORDER_LAG + math.ceil(pace * 2 * FLUSH_EVERY) + 2
     assert min(a for a, _ in trial["steps_missing_ranges"]) >= kill_step - lag, (lag, trial)
+    assert s["recording_missing"] == trial["steps_missing_ranges"]  # up's summary says so too
 
 
 def test_a_hung_recorder_is_stalled_killed_and_followed_by_one_that_continues(
@@ -544,6 +545,7 @@ def test_a_hung_recorder_is_stalled_killed_and_followed_by_one_that_continues(
     ranges = trial["steps_missing_ranges"]
     assert ranges and max(b for _, b in ranges) <= hang_step + RECORDER_LAG + 10, trial
     assert min(a for a, _ in ranges) >= hang_step - unwritten, (unwritten, trial)
+    assert summary_of(trial)["recording_missing"] == ranges  # up's summary says so too
 
 
 def test_without_a_coordinator_the_result_comes_from_the_last_chain_message() -> None:

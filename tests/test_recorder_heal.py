@@ -450,7 +450,9 @@ def test_a_killed_recorder_is_repaired_and_a_resumed_one_continues_the_recording
     resumed_at = min(b["steps"])
     assert b["texts"]["/events/recorder"] == [(resumed_at, f"recorder resumed at step "
                                                f"{resumed_at} (the steps before are in the "
-                                               "run's earlier recording files)")]
+                                               "run's earlier recording files, but for what "
+                                               "the lost recorder had not written: "
+                                               "summary.json, recording_missing)")]
     # the gap: bounded by the restart (the step published as its token was seen, or the next)
     assert max(a["steps"]) < resumed_at <= back + 1
     assert max(b["steps"]) == last
