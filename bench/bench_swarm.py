@@ -64,7 +64,7 @@ from artpark_protocol.messages import (  # noqa: E402
 from artpark_protocol.runtime import Backoff, Doorbell  # noqa: E402
 from artpark_protocol.transport import open_session  # noqa: E402
 from artpark_swarm.forkserver import ForkServer  # noqa: E402
-from artpark_swarm.supervisor import make_secrets, start_child, stop_children  # noqa: E402
+from artpark_swarm.supervisor import Child, make_secrets, start_child, stop_children  # noqa: E402
 
 
 def free_port() -> int:
@@ -124,10 +124,12 @@ def lockstep(n: int, steps: int, tmp: Path, real_recorder: bool) -> dict[str, fl
     (run_dir / "launch").mkdir(exist_ok=True)
     secrets = make_secrets(config, run_dir)
     server = ForkServer.start(run_dir)  # the children start as ``up`` starts them
-    children = [start_child(CoordinatorLaunch(config=cfg_path, dictionary=secrets.dictionary),
-                            run_dir, forks=server)]
+    children: list[Child] = []
     done: Event | None = None
     try:
+        children.append(start_child(CoordinatorLaunch(config=cfg_path,
+                                                      dictionary=secrets.dictionary),
+                                    run_dir, forks=server))
         as_recorder = config.zenoh.model_copy(update={"credentials": secrets.of(RECORDER)})
         with open_session(as_recorder) as s:
             events = s.declare_subscriber(keys.coordinator_event,

@@ -312,15 +312,16 @@ def test_the_printed_summary_names_chain_docks_and_faults(capsys):
     assert "recording: steps 13-81 are in no file" in out and "recording: step 90 is" in out
 
 
-def test_the_help_says_what_the_tool_does_in_plain_words():
+def test_the_help_says_what_the_tool_does_in_plain_words(capsys):
     """``--help`` of the command and of every subcommand: plain text, no docstring markup."""
     from artpark_swarm.cli import COMMANDS, build_parser
 
-    parser = build_parser()
-    top = parser.format_help()
-    assert "robot modules" in top and all(name in top for name in COMMANDS)
-    subparsers = parser._subparsers._group_actions[0].choices  # noqa: SLF001 - argparse's own
-    helps = [top] + [subparsers[name].format_help() for name in COMMANDS]
+    helps = []
+    for args in [["--help"], *([name, "--help"] for name in COMMANDS)]:
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(args)
+        helps.append(capsys.readouterr().out)
+    assert "robot modules" in helps[0] and all(name in helps[0] for name in COMMANDS)
     for text in helps:
         for markup in ("``", ":func:", ":data:", ":class:", ":meth:", ":mod:"):
             assert markup not in text, text
