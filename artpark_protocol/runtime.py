@@ -32,7 +32,9 @@ class StopFlag:
 
     ``StopFlag.install()`` for a process's whole life; ``with StopFlag() as stop:`` for a
     stretch of it (the previous handlers come back on exit). ``stop.signum`` is the signal
-    that set it; code may also set it itself (``stop.set(-1)``) to end the loop.
+    that set it; code may also set it itself (``stop.set(-1)``) to end the loop. A handler it
+    replaces that says it has fired already (its ``fired`` attribute true — the command line's
+    Ctrl-C handler, whose exception Python may have swallowed) sets it at once.
     """
 
     def __init__(self) -> None:
@@ -50,7 +52,9 @@ class StopFlag:
 
     def __enter__(self) -> StopFlag:
         for sig in STOP_SIGNALS:
-            self._old[sig] = signal.signal(sig, self._handler)
+            self._old[sig] = old = signal.signal(sig, self._handler)
+            if getattr(old, "fired", False) and self.signum is None:
+                self.signum = sig
         return self
 
     def __exit__(self, *_exc: object) -> None:

@@ -25,16 +25,34 @@ class Interrupted(KeyboardInterrupt):
     raised crossed an import, even one that was caught later."""
 
 
-_SIGINT_SEEN: list[bool] = []
-"""Non-empty once Ctrl-C came (a list: set from the handler without ``global``)."""
+class _OnSigint:
+    """The SIGINT handler until a command installs its own: raises :class:`Interrupted` and
+    remembers it fired (:attr:`fired`). Python swallows an exception raised inside a weakref
+    callback or a ``__del__`` (and prints "Exception ignored in ...": not this one, see
+    :func:`_unraisable`): a Ctrl-C that lands in one — importlib's module locks have such
+    callbacks — is then seen only here, by :func:`main` and by the
+    :class:`~artpark_protocol.runtime.StopFlag` that takes over from this handler (it starts set
+    when the handler it replaces has fired)."""
+
+    fired = False
+
+    def __call__(self, _signum: int, _frame: object) -> None:
+        self.fired = True
+        raise Interrupted
 
 
-def _on_sigint(_signum: int, _frame: object) -> None:
-    _SIGINT_SEEN.append(True)
-    raise Interrupted
+_ON_SIGINT = _OnSigint()
+signal.signal(signal.SIGINT, _ON_SIGINT)
 
 
-signal.signal(signal.SIGINT, _on_sigint)
+def _unraisable(unraisable: sys.UnraisableHookArgs) -> None:
+    """An :class:`Interrupted` that Python swallowed is not printed (the handler remembers it);
+    anything else as Python prints it."""
+    if not isinstance(unraisable.exc_value, Interrupted):
+        sys.__unraisablehook__(unraisable)
+
+
+sys.unraisablehook = _unraisable
 
 
 def _interrupted() -> int:
@@ -108,15 +126,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        return _main(argv)
+        code = _main(argv)
     except KeyboardInterrupt:
         return _interrupted()
     except ImportError:
         # Ctrl-C inside an extension module's own import (numpy's C core importing datetime)
         # comes out as that module's ImportError, the KeyboardInterrupt swallowed
-        if _SIGINT_SEEN:
+        if _ON_SIGINT.fired:
             return _interrupted()
         raise
+    if _ON_SIGINT.fired and code != INTERRUPTED:  # (a Ctrl-C swallowed on the way)
+        return _interrupted()
+    return code
 
 
 def _main(argv: Sequence[str] | None) -> int:

@@ -199,6 +199,45 @@ def test_ctrl_c_at_any_moment_of_up_exits_130_leaving_nothing(tmp_path, launched
     assert processes_of(out) == []
 
 
+SWALLOWED_CTRL_C = """
+import os, signal, sys, time, weakref
+
+from artpark_swarm import cli
+from artpark_protocol.runtime import StopFlag
+
+
+class Thing:
+    pass
+
+
+def ctrl_c_inside(_ref):  # Python swallows what a weakref callback raises
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(1)  # (the handler runs here, and raises)
+    print("not interrupted")
+
+
+thing = Thing()
+ref = weakref.ref(thing, ctrl_c_inside)
+del thing
+print("fired", cli._ON_SIGINT.fired)
+with StopFlag() as stop:
+    print("stop", bool(stop))
+sys.exit(cli.main(["validate", sys.argv[1]]))
+"""
+
+
+def test_a_ctrl_c_python_swallowed_still_stops_and_exits_130(tmp_path):
+    """A Ctrl-C whose exception lands in a weakref callback (importlib's module locks have
+    them: it happened to ``up`` once while its config loaded) is swallowed by Python. It is
+    still remembered: no "Exception ignored" traceback, the loop that takes over SIGINT starts
+    stopped, and the command exits 130 with its one line."""
+    r = subprocess.run([sys.executable, "-c", SWALLOWED_CTRL_C, str(write_config(tmp_path))],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.stdout.splitlines()[:2] == ["fired True", "stop True"], (r.stdout, r.stderr)
+    assert r.returncode == 130, r.stderr
+    assert r.stderr == "artpark-swarm: interrupted\n"
+
+
 # ---------------------------------------------------------------------------------------------
 # 7. a child that fails before the run is under way ends it at once
 
