@@ -246,9 +246,10 @@ def test_what_counts_as_a_failure_worth_a_restart(role: str, code: int | None,
 # one real trial of each kind
 
 
-def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str | dict = "3mod.yaml",
-          seed: int = 2, supervision: dict | None = None) -> dict:
-    """One chaos trial of a shipped config (by name) or of ``config`` itself (a dict)."""
+def trial_config(tmp_path: Path, config: str | dict = "3mod.yaml",
+                 supervision: dict | None = None, realtime: float = 0.0) -> Path:
+    """A shipped config (by name) or ``config`` itself (a dict), written to ``tmp_path`` on a
+    port of this file's own and under a swarm name of this test process's."""
     if isinstance(config, dict):
         data, config = json.loads(json.dumps(config)), "config.yaml"
     else:
@@ -260,6 +261,13 @@ def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str | dict 
         data["sim"]["realtime"] = realtime
     cfg = tmp_path / config
     cfg.write_text(yaml.safe_dump(data))
+    return cfg
+
+
+def chaos(tmp_path: Path, *args: str, realtime: float = 0.0, config: str | dict = "3mod.yaml",
+          seed: int = 2, supervision: dict | None = None) -> dict:
+    """One chaos trial of a shipped config (by name) or of ``config`` itself (a dict)."""
+    cfg = trial_config(tmp_path, config, supervision, realtime)
     out = tmp_path / "out"
     try:
         r = subprocess.run([sys.executable, "-m", "artpark_swarm.cli", "chaos", str(cfg),
@@ -407,11 +415,7 @@ def test_a_coordinator_in_an_endless_loop_ends_itself_is_restarted_and_takes_the
     site = tmp_path / "site"
     site.mkdir()
     (site / "sitecustomize.py").write_text(SPIN_ONCE)
-    data = yaml.safe_load((ROOT / "configs" / "3mod.yaml").read_text())
-    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_chaos_port()}"]
-    data["swarm"] = f"spin{os.getpid()}"
-    cfg = tmp_path / "spin.yaml"
-    cfg.write_text(yaml.safe_dump(data))
+    cfg = trial_config(tmp_path)
     out, marker = tmp_path / "run", tmp_path / "spun"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [str(site), *filter(None, [os.environ.get("PYTHONPATH")])]),

@@ -9,6 +9,7 @@ import threading
 import time
 
 import pytest
+from test_swarm import wait_for  # tests/ is on pytest's path
 
 from artpark_protocol import keys as K
 from artpark_protocol.config import ZenohSettings
@@ -328,15 +329,6 @@ def test_a_loop_that_found_work_sleeps_on_its_bell_at_once_and_polls_only_after_
     assert bell.calls == 4
 
 
-def _wait_for(cond, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def spin_forever_here(flag: threading.Event) -> None:
     """A thread's endless loop (until ``flag``): what the watchdog is for."""
     while not flag.is_set():
@@ -367,7 +359,7 @@ def test_the_watchdog_takes_only_a_busy_thread_that_no_longer_comes_round(behavi
     reports: list[str] = []
     with Watchdog(lambda: rounds[0], 0.5, reports.append, thread=worker.ident):
         if behaviour == "spins":
-            assert _wait_for(lambda: bool(reports))
+            wait_for(lambda: bool(reports), 10.0, "the watchdog's report")
             time.sleep(0.5)  # (it would report again within this, were it not once)
         else:
             # long enough for several timeouts, and for a spinning thread's CPU to count
